@@ -1,0 +1,52 @@
+"""The 62-D action of DESIGN §4: layout, bounds, validation and clipping."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from haco_bench.sim import constants as C
+
+ACTION_DIM = 62
+SLICES = {
+    "left_ee_pos": slice(0, 3), "left_ee_rot6d": slice(3, 9),
+    "right_ee_pos": slice(9, 12), "right_ee_rot6d": slice(12, 18),
+    "left_hand_q": slice(18, 40), "right_hand_q": slice(40, 62),
+}  # fmt: skip
+# EE position targets are bounded to the robot's reachable workspace box (world frame, m).
+WORKSPACE_LOW = np.array([-0.3, -0.7, 0.76])
+WORKSPACE_HIGH = np.array([0.7, 0.7, 1.5])
+
+
+def action_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) float32 arrays of the action box."""
+    lo, hi = np.zeros(ACTION_DIM), np.zeros(ACTION_DIM)
+    for side in C.SIDES:
+        lo[SLICES[f"{side}_ee_pos"]], hi[SLICES[f"{side}_ee_pos"]] = WORKSPACE_LOW, WORKSPACE_HIGH
+        lo[SLICES[f"{side}_ee_rot6d"]], hi[SLICES[f"{side}_ee_rot6d"]] = -1.0, 1.0
+        rng = np.array([C.HAND_RANGE[C.hand_joint_key(j)] for j in C.HAND_JOINTS])
+        lo[SLICES[f"{side}_hand_q"]], hi[SLICES[f"{side}_hand_q"]] = rng[:, 0], rng[:, 1]
+    return lo.astype(np.float32), hi.astype(np.float32)
+
+
+def validate_action(action: npt.ArrayLike) -> np.ndarray:
+    """Float64 copy of a well-formed action; ValueError naming what is wrong otherwise."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"action must be a numeric array of shape ({ACTION_DIM},): {err}") from None
+    if a.shape != (ACTION_DIM,):
+        raise ValueError(
+            f"action has shape {a.shape}, expected ({ACTION_DIM},) "
+            "[left_ee_pos 3, left_ee_rot6d 6, right_ee_pos 3, right_ee_rot6d 6, left_hand_q 22, right_hand_q 22]"
+        )
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise ValueError(f"action has non-finite values (NaN/inf) at indices {bad.tolist()}; state unchanged")
+    return a.copy()
+
+
+def clip_action(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, int]:
+    """Clip to the box; returns the clipped action and how many entries were out of range."""
+    clipped = np.clip(a, low, high)
+    return clipped, int(np.count_nonzero(clipped != a))

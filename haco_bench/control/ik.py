@@ -1,0 +1,67 @@
+"""Differential IK for both arms with mink, on an arm-only copy of the robot.
+
+The QP runs over the 12 arm joints only (the hand joints do not move the end-effector
+sites), which keeps one solve well under a millisecond; joint-position and joint-velocity
+limits are constraints of the QP (mink ``ConfigurationLimit`` and ``VelocityLimit``).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import mink
+import mujoco
+import numpy as np
+
+from haco_bench.sim import constants as C
+from haco_bench.sim.scene import new_spec
+
+
+@functools.cache
+def _ik_model() -> mujoco.MjModel:
+    return new_spec(with_hands=False).compile()
+
+
+class ArmIK:
+    """Turns EE pose targets (world frame) into arm joint targets, both arms at once."""
+
+    def __init__(self, *, dt: float, iterations: int = 2, solver: str = "daqp") -> None:
+        self.model = _ik_model()
+        self.dt = dt
+        self.iterations = iterations
+        self.solver = solver
+        self.configuration = mink.Configuration(self.model)
+        self.tasks = [
+            mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3)
+            for site in C.EE_SITES
+        ]
+        self.posture = mink.PostureTask(self.model, cost=1e-3)
+        self.limits = [
+            mink.ConfigurationLimit(self.model),
+            mink.VelocityLimit(self.model, {j: C.ARM_MAX_SPEED for j in C.ARM_JOINT_NAMES}),
+        ]
+        self._qadr = np.array([self.model.joint(j).qposadr[0] for j in C.ARM_JOINT_NAMES])
+
+    def reset(self, q_arm: np.ndarray) -> None:
+        """Start from arm joint positions (12,) in ARM_JOINT_NAMES order."""
+        q = self.model.qpos0.copy()
+        q[self._qadr] = q_arm
+        self.configuration.update(q)
+        self.posture.set_target(q)
+
+    def ee_poses(self) -> list[mink.SE3]:
+        """Current EE poses of the IK configuration (left, right)."""
+        return [self.configuration.get_transform_frame_to_world(s, "site") for s in C.EE_SITES]
+
+    def solve(self, targets: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+        """One control step of IK toward [(pos (3,), rot (3,3))] x 2; returns q_arm (12,)."""
+        for task, (pos, rot) in zip(self.tasks, targets):
+            task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot), pos))
+        step = self.dt / self.iterations
+        for _ in range(self.iterations):
+            vel = mink.solve_ik(
+                self.configuration, [*self.tasks, self.posture], step, self.solver,
+                damping=1e-3, limits=self.limits,
+            )  # fmt: skip
+            self.configuration.integrate_inplace(vel, step)
+        return self.configuration.q[self._qadr].copy()

@@ -1,0 +1,257 @@
+"""HACoEnv: the Gymnasium env shared by every HACo task."""
+
+from __future__ import annotations
+
+import copy
+import functools
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from haco_bench.control import ArmIK, JointServos, action_bounds, clip_action, mat_to_rot6d, rot6d_to_mat
+from haco_bench.control.actions import SLICES, validate_action
+from haco_bench.sensing.suite import HISTORY, HapticSuite
+from haco_bench.sim import constants as C
+from haco_bench.tasks.base import Task, compiled_model, task_class
+
+SETTLE_S = 0.1  # physics time after reset before the first observation (objects settle)
+
+
+@functools.lru_cache(maxsize=16)
+def _initial_arm_q(cls: type[Task], spec) -> np.ndarray:
+    """Arm joints (12,) reaching the task's start EE poses: IK from the UR home pose."""
+    task = cls(spec)
+    ik = ArmIK(dt=0.05, iterations=4)
+    home = np.array(C.ARM_HOME * 2)
+    q0 = task.initial_arm_q_hint() if hasattr(task, "initial_arm_q_hint") else home
+    ik.reset(q0)
+    ik.posture.set_target(ik.configuration.q)
+    for _ in range(200):
+        q = ik.solve(task.initial_ee())
+    return q
+
+
+class HACoEnv(gym.Env):
+    """Bimanual 22-DoF-hand manipulation with haptics, one HACo task per instance.
+
+    ## Description
+    Two UR5e-class arms, each with a 22-DoF hand, act on a deformable or fragile object
+    (see the task module). Control at ``control_hz`` (20 Hz); physics at 2 ms.
+
+    ## Action Space
+    ``Box(62,)`` float32, absolute world-frame targets: ``[left_ee_pos 3 (m),
+    left_ee_rot6d 6, right_ee_pos 3, right_ee_rot6d 6, left_hand_q 22 (rad),
+    right_hand_q 22 (rad)]``. EE targets go through mink differential IK (joint and
+    velocity limits) to stiff arm joint servos; hand targets go to hand joint servos with
+    the facts file's torque limits. Out-of-range entries are clipped and counted in
+    ``info["action_clipped"]``; a degenerate rot6d keeps the previous orientation target
+    (``info["rot6d_degenerate"]``); NaN/inf or a wrong shape raise ``ValueError`` before any
+    state changes.
+
+    ## Observation Space
+    ``Dict``: ``images/<cam>`` (H, W, 3) uint8 for cam in ego, left_wrist, right_wrist;
+    ``state`` (130,): q (56: left arm 6, left hand 22, right arm 6, right hand 22), qdot
+    (56, same order), EE poses (18: left pos + rot6d, right pos + rot6d, world frame);
+    ``tactile/wrench`` (10, 9, 6): per pad (L thumb..pinky, R thumb..pinky), 9 steps oldest
+    first, force N and torque N·m that the pad exerts, in the pad frame (z = outward
+    palmar normal, x = toward the tip); ``tactile/deform`` (10, R, R): indentation mm on
+    the pad surface grid (x along the pad, y across); ``torque`` (9, 44): hand servo
+    torques N·m along each joint axis, 9 steps; ``masks/tactile`` (10,), ``masks/torque``
+    (44,): 1 = valid, 0 = dropped by ``sensor_dropout``.
+
+    ## Rewards
+    progress increment each step, +1 on success, -1 on failure (benchmarks score success).
+
+    ## Success & Failure
+    Success when the task's success condition holds for ``success_hold_s``; failures come
+    from the physics (forces, poses), reported as ``info["failure"]``; both terminate.
+
+    ## Starting State
+    The robot at the task's start pose, objects randomised by the task from
+    ``self.np_random`` (pose, size, friction, mass), then 0.1 s of settling.
+
+    ## Arguments
+    ``task`` (name, e.g. "unscrew_cap"), ``cameras`` (tuple of names, () disables
+    rendering), ``image_size`` (128), ``deform_res`` (16), ``sensor_dropout`` (0.0,
+    per-episode drop probability of each pad and each joint-torque channel),
+    ``render_mode`` (None or "rgb_array": a three-view mosaic), ``render_size`` (240).
+
+    ## Version History
+    v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        task: str = "unscrew_cap",
+        cameras: tuple[str, ...] | list[str] = C.CAMERAS,
+        image_size: int = 128,
+        deform_res: int = 16,
+        sensor_dropout: float = 0.0,
+        render_mode: str | None = None,
+        render_size: int = 240,
+    ) -> None:
+        cameras = tuple(cameras)
+        unknown = [c for c in cameras if c not in C.CAMERAS]
+        if unknown:
+            raise ValueError(f"unknown cameras {unknown}; available: {list(C.CAMERAS)}")
+        if not 0.0 <= sensor_dropout <= 1.0:
+            raise ValueError(f"sensor_dropout must be in [0, 1], got {sensor_dropout}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task_cls = task_class(task)
+        self.task: Task = self.task_cls()
+        spec = self.task.spec
+        self.instruction = spec.instruction
+        self.cameras, self.image_size, self.sensor_dropout = cameras, image_size, sensor_dropout
+        self.render_mode, self.render_size = render_mode, render_size
+        self._pristine = compiled_model(self.task_cls, spec)
+        self.model = copy.deepcopy(self._pristine)
+        self.data = mujoco.MjData(self.model)
+        self.task.bind(self.model)
+        self.n_substeps = round(1.0 / (spec.control_hz * self.model.opt.timestep))
+        self.dt = self.n_substeps * self.model.opt.timestep
+        self.metadata = {**self.metadata, "render_fps": spec.control_hz}
+        self.ik = ArmIK(dt=self.dt)
+        self.servos = JointServos(self.model)
+        self.haptics = HapticSuite(self.model, deform_res)
+        self._arm_q0 = _initial_arm_q(self.task_cls, spec)
+        j = lambda names: np.array([self.model.joint(n).qposadr[0] for n in names])  # noqa: E731
+        d = lambda names: np.array([self.model.joint(n).dofadr[0] for n in names])  # noqa: E731
+        order = [f"{s}_{a}" for s in C.SIDES for a in (*C.ARM_JOINTS, *C.HAND_JOINTS)]
+        self._q_state, self._v_state = j(order), d(order)
+        self._q_arm, self._q_hand = j(C.ARM_JOINT_NAMES), j(C.HAND_JOINT_NAMES)
+        self._ee_sites = [self.model.site(s).id for s in C.EE_SITES]
+        self._renderer: mujoco.Renderer | None = None
+        self._mosaic_renderer: mujoco.Renderer | None = None
+
+        low, high = action_bounds()
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        inf = np.inf
+        obs = {
+            f"images/{c}": spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in cameras
+        }
+        obs |= {
+            "state": spaces.Box(-inf, inf, (130,), np.float32),
+            "tactile/wrench": spaces.Box(-inf, inf, (10, HISTORY, 6), np.float32),
+            "tactile/deform": spaces.Box(0.0, inf, (10, deform_res, deform_res), np.float32),
+            "torque": spaces.Box(-inf, inf, (HISTORY, 44), np.float32),
+            "masks/tactile": spaces.Box(0.0, 1.0, (10,), np.float32),
+            "masks/torque": spaces.Box(0.0, 1.0, (44,), np.float32),
+        }
+        self.observation_space = spaces.Dict(obs)
+        self._rot_targets = [np.eye(3), np.eye(3)]
+        self._hold = 0
+        self._progress = 0.0
+
+    # ----------------------------------------------------------------------------- reset
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._q_arm] = self._arm_q0
+        d.qpos[self._q_hand] = self.task.initial_hand_q()
+        self.task.reset(m, self._pristine, d, self.np_random)
+        self.servos.command(d, self._arm_q0, self.task.initial_hand_q())
+        mujoco.mj_forward(m, d)
+        mujoco.mj_step(m, d, round(SETTLE_S / m.opt.timestep))
+        self.ik.reset(self._arm_q0)
+        self._rot_targets = [d.site_xmat[s].reshape(3, 3).copy() for s in self._ee_sites]
+        self.haptics.reset(d, self.np_random, self.sensor_dropout)
+        self._hold = 0
+        status = self.task.evaluate(m, d)
+        self._progress = status.progress
+        return self._observation(), self._info(status, clipped=0, degenerate=0, success=False)
+
+    # ------------------------------------------------------------------------------ step
+    def step(self, action):
+        a = validate_action(action)  # raises before anything changes
+        a, n_clipped = clip_action(a, self.action_space.low, self.action_space.high)
+        targets, degenerate = [], 0
+        for k, side in enumerate(C.SIDES):
+            rot = rot6d_to_mat(a[SLICES[f"{side}_ee_rot6d"]])
+            if rot is None:
+                degenerate += 1
+            else:
+                self._rot_targets[k] = rot
+            targets.append((a[SLICES[f"{side}_ee_pos"]], self._rot_targets[k]))
+        q_arm = self.ik.solve(targets)
+        q_hand = np.concatenate([a[SLICES["left_hand_q"]], a[SLICES["right_hand_q"]]])
+        self.servos.command(self.data, q_arm, q_hand)
+        mujoco.mj_step(self.model, self.data, self.n_substeps)
+        self.task.after_step(self.model, self.data)
+        self.haptics.update(self.data)
+        status = self.task.evaluate(self.model, self.data)
+        self._hold = self._hold + 1 if status.success_condition and status.failure is None else 0
+        success = self._hold * self.dt >= self.task.spec.success_hold_s - 1e-9
+        reward = status.progress - self._progress + (1.0 if success else 0.0)
+        reward -= 1.0 if status.failure else 0.0
+        self._progress = status.progress
+        terminated = success or status.failure is not None
+        info = self._info(status, clipped=n_clipped, degenerate=degenerate, success=success)
+        return self._observation(), float(reward), terminated, False, info
+
+    # ------------------------------------------------------------------------ observation
+    def _observation(self) -> dict[str, np.ndarray]:
+        d = self.data
+        ee = []
+        for s in self._ee_sites:
+            ee += [d.site_xpos[s], mat_to_rot6d(d.site_xmat[s])]
+        state = np.concatenate([d.qpos[self._q_state], d.qvel[self._v_state], *ee])
+        obs = {f"images/{c}": img for c, img in self._render_views().items()}
+        obs |= {
+            "state": state.astype(np.float32),
+            "tactile/wrench": self.haptics.wrench_hist.array().transpose(1, 0, 2),
+            "tactile/deform": self.haptics.deform.copy(),
+            "torque": self.haptics.torque_hist.array(),
+            "masks/tactile": self.haptics.tactile_mask.copy(),
+            "masks/torque": self.haptics.torque_mask.copy(),
+        }
+        return obs
+
+    def _render_views(self, size: int | None = None, cameras=None) -> dict[str, np.ndarray]:
+        cameras = self.cameras if cameras is None else cameras
+        if not cameras:
+            return {}
+        size = size or self.image_size
+        attr = "_renderer" if size == self.image_size else "_mosaic_renderer"
+        r = getattr(self, attr)
+        if r is None:
+            r = mujoco.Renderer(self.model, size, size)
+            setattr(self, attr, r)
+        views = {}
+        for cam in cameras:
+            r.update_scene(self.data, camera=cam)
+            views[cam] = r.render().copy()
+        return views
+
+    def _info(self, status, *, clipped: int, degenerate: int, success: bool) -> dict:
+        force = self.haptics.fingertip_force()
+        return {
+            "success": bool(success),
+            "failure": status.failure,
+            "progress": float(status.progress),
+            "fingertip_force": force.astype(np.float32),
+            "excess_force": float(np.clip(force - self.task.spec.safe_force_n, 0, None).sum()),
+            "instruction": self.instruction,
+            "action_clipped": clipped,
+            "rot6d_degenerate": degenerate,
+            **{f"task/{k}": float(v) for k, v in status.terms.items()},
+        }
+
+    # ----------------------------------------------------------------------------- render
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        views = self._render_views(self.render_size, C.CAMERAS)
+        return np.concatenate([views[c] for c in C.CAMERAS], axis=1)
+
+    def close(self) -> None:
+        for attr in ("_renderer", "_mosaic_renderer"):
+            r = getattr(self, attr)
+            if r is not None:
+                r.close()
+                setattr(self, attr, None)

@@ -1,0 +1,71 @@
+"""All haptic channels of the robot bound to one compiled model, with histories and masks."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench
+from haco_bench.sensing.history import History
+from haco_bench.sensing.torque import hand_joint_torques
+from haco_bench.sim import constants as C
+
+HISTORY = 9
+
+
+class HapticSuite:
+    """Reads wrench (10, 6), deformation (10, R, R) and hand torques (44,) once per control
+    step, keeps 9-step histories, and applies per-episode sensor dropout (zeros + mask 0)."""
+
+    def __init__(self, model: mujoco.MjModel, deform_res: int = 16) -> None:
+        self.model = model
+        self.res = deform_res
+        self.pad_geoms = np.array([model.geom(g).id for g in C.PAD_GEOMS])
+        self.pad_sites = np.array([model.site(s).id for s in C.PAD_SITES])
+        self.pad_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
+        self.pad_of_geom[self.pad_geoms] = np.arange(len(self.pad_geoms))
+        self.pad_radius = model.geom_size[self.pad_geoms, 0].copy()
+        self.pad_half = model.geom_size[self.pad_geoms, 1] + self.pad_radius
+        self.hand_act = np.array([model.actuator(f"{j}_servo").id for j in C.HAND_JOINT_NAMES])
+        n = len(self.pad_geoms)
+        self.wrench_hist = History(HISTORY, (n, 6))
+        self.torque_hist = History(HISTORY, (len(self.hand_act),))
+        self.tactile_mask = np.ones(n, dtype=np.float32)
+        self.torque_mask = np.ones(len(self.hand_act), dtype=np.float32)
+        self.wrench = np.zeros((n, 6))
+        self.deform = np.zeros((n, deform_res, deform_res), dtype=np.float32)
+
+    def reset(self, data: mujoco.MjData, rng: np.random.Generator, dropout: float) -> None:
+        """New episode: draw dropped sensors (probability `dropout` each), fill histories."""
+        if dropout > 0:
+            self.tactile_mask = (rng.random(len(self.tactile_mask)) >= dropout).astype(np.float32)
+            self.torque_mask = (rng.random(len(self.torque_mask)) >= dropout).astype(np.float32)
+        else:
+            self.tactile_mask[:] = 1.0
+            self.torque_mask[:] = 1.0
+        self._read(data)
+        self.wrench_hist.fill(self._masked_wrench())
+        self.torque_hist.fill(self._masked_torque())
+
+    def update(self, data: mujoco.MjData) -> None:
+        self._read(data)
+        self.wrench_hist.push(self._masked_wrench())
+        self.torque_hist.push(self._masked_torque())
+
+    def _read(self, data: mujoco.MjData) -> None:
+        self.wrench = fingertip_wrench(self.model, data, self.pad_of_geom, self.pad_sites)
+        self.deform = deformation_maps(
+            data, self.pad_of_geom, self.pad_sites, self.pad_half, self.pad_radius, self.res
+        ).astype(np.float32)
+        self.deform *= self.tactile_mask[:, None, None]
+        self.torque = hand_joint_torques(data, self.hand_act)
+
+    def _masked_wrench(self) -> np.ndarray:
+        return self.wrench * self.tactile_mask[:, None]
+
+    def _masked_torque(self) -> np.ndarray:
+        return self.torque * self.torque_mask
+
+    def fingertip_force(self) -> np.ndarray:
+        """(10,) contact force magnitude N per pad (true value, for metrics; not masked)."""
+        return np.linalg.norm(self.wrench[:, :3], axis=1)

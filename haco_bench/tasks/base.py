@@ -1,0 +1,92 @@
+"""What a task module provides to the env: objects, randomisation, success, failures."""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import functools
+import importlib
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+
+from haco_bench.errors import UnknownTask
+from haco_bench.sim.scene import new_spec
+from haco_bench.tasks.spec import TaskSpec, load_spec
+
+# Task name -> "module:Class"; a module is imported only when its task is made.
+TASKS = {"unscrew_cap": "haco_bench.tasks.unscrew_cap:UnscrewCap"}
+
+
+@dataclasses.dataclass
+class TaskStatus:
+    """One control step's verdict: the success condition now, a failure reason, progress."""
+
+    success_condition: bool
+    failure: str | None
+    progress: float
+    terms: dict[str, float]
+
+
+class Task(abc.ABC):
+    """One task: subclasses add objects to the scene and judge the episode from physics."""
+
+    name: ClassVar[str]
+    spec_cls: ClassVar[type[TaskSpec]]
+    failure_reasons: ClassVar[tuple[str, ...]]
+    integrator: ClassVar[str] = "implicitfast"
+
+    def __init__(self, spec: TaskSpec | None = None) -> None:
+        self.spec = spec or load_spec(self.spec_cls, self.name)
+
+    @abc.abstractmethod
+    def build(self, spec: mujoco.MjSpec) -> None:
+        """Add the task's bodies, joints, equalities to the scene spec."""
+
+    @abc.abstractmethod
+    def bind(self, model: mujoco.MjModel) -> None:
+        """Look up ids by name once."""
+
+    @abc.abstractmethod
+    def reset(
+        self, model: mujoco.MjModel, pristine: mujoco.MjModel, data: mujoco.MjData,
+        rng: np.random.Generator,
+    ) -> None:  # fmt: skip
+        """Randomise model parameters (from `pristine` values) and set the object state."""
+
+    def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Runtime physics events at a control step (e.g. a thread running out)."""
+
+    @abc.abstractmethod
+    def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData) -> TaskStatus:
+        """Success condition, failure reason and progress from the current physics state."""
+
+    @abc.abstractmethod
+    def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Start poses [(pos (3,), rot (3, 3))] of the left and right EE, world frame."""
+
+    def initial_hand_q(self) -> np.ndarray:
+        """(44,) start joint positions of both hands (open)."""
+        return np.zeros(44)
+
+    def privileged_state(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        """Object state for scripted experts (never part of the observation)."""
+        return {}
+
+
+def task_class(name: str) -> type[Task]:
+    """The Task subclass registered as `name` (e.g. "unscrew_cap")."""
+    try:
+        module, cls = TASKS[name].split(":")
+    except KeyError:
+        raise UnknownTask(f"unknown task {name!r}; known: {sorted(TASKS)}") from None
+    return getattr(importlib.import_module(module), cls)
+
+
+@functools.lru_cache(maxsize=16)
+def compiled_model(cls: type[Task], spec: TaskSpec) -> mujoco.MjModel:
+    """The scene + robot + task objects compiled once per task spec (treat as read-only)."""
+    mjspec = new_spec(integrator=cls.integrator)
+    cls(spec).build(mjspec)
+    return mjspec.compile()

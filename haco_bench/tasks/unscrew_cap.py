@@ -1,0 +1,304 @@
+"""HACo/UnscrewCap-v0: stabilise a thin-walled bottle, unscrew its cap, lift the cap off.
+
+Physics. The bottle is a free body of primitives (wall, shoulder, neck). The thread is a
+hidden follower body on the bottle with a hinge and a slide about/along the bottle axis,
+coupled by a joint equality ``slide = pitch / 2π · hinge`` (3 mm per turn); the cap is a
+free body welded to the follower while threaded. When the hinge passes
+``release_turns`` the thread runs out: both equalities are switched off and the cap is a
+free body resting on the neck, held only by contact. Turning comes from fingertip
+friction on the cap's skirt. All failures are read from the physics each control step:
+``crush`` (normal force of the robot on the bottle wall or the cap over a limit: a thin
+wall buckles and spills), ``strip`` (axial pull carried by the thread equality over a
+limit), ``drop`` (bottle or cap falling), ``tip`` (bottle axis tilted past a limit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from haco_bench.sim import constants as C
+from haco_bench.sim.robot import TABLE_Z
+from haco_bench.tasks.base import Task, TaskStatus
+from haco_bench.tasks.spec import TaskSpec
+
+_GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Bottle:
+    radius_m: float
+    half_height_m: float
+    neck_radius_m: float
+    neck_half_height_m: float
+    mass_kg: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Cap:
+    radius_m: float
+    mass_kg: float
+    skirt_boxes: int
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Thread:
+    pitch_m: float
+    release_turns: float
+    hinge_friction_nm: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Limits:
+    crush_force_n: float
+    cap_crush_force_n: float
+    strip_force_n: float
+    tip_deg: float
+    drop_speed_mps: float
+    lift_m: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Randomization:
+    bottle_x: tuple[float, float]
+    bottle_y: tuple[float, float]
+    bottle_yaw: tuple[float, float]
+    radius_scale: tuple[float, float]
+    mass_scale: tuple[float, float]
+    friction: tuple[float, float]
+    tightness_nm: tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class UnscrewCapSpec(TaskSpec):
+    bottle: Bottle
+    cap: Cap
+    thread: Thread
+    limits: Limits
+    randomization: Randomization
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def tilt_deg(xmat: np.ndarray) -> float:
+    """Angle between a body's z axis and the world vertical, degrees."""
+    return float(np.degrees(np.arccos(np.clip(xmat.reshape(3, 3)[2, 2], -1.0, 1.0))))
+
+
+class UnscrewCap(Task):
+    name = "unscrew_cap"
+    spec_cls = UnscrewCapSpec
+    failure_reasons = ("crush", "strip", "drop", "tip")
+    spec: UnscrewCapSpec
+
+    # ------------------------------------------------------------------------- building
+    def _neck_top(self) -> float:
+        b = self.spec.bottle
+        return b.half_height_m + 0.016 + 2 * b.neck_half_height_m
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        b, c, t = self.spec.bottle, self.spec.cap, self.spec.thread
+        obj = dict(contype=C.CONTYPE["object"], conaffinity=C.CONAFFINITY["object"])
+        z0 = TABLE_Z + b.half_height_m
+        bottle = spec.worldbody.add_body(name="bottle", pos=(0.15, 0.0, z0))
+        bottle.add_freejoint(name="bottle_free")
+        cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
+        bottle.add_geom(
+            name="bottle_wall", type=cyl, size=(b.radius_m, b.half_height_m, 0),
+            mass=b.mass_kg, rgba=(0.55, 0.8, 0.95, 0.9), **obj,
+        )  # fmt: skip
+        bottle.add_geom(
+            name="bottle_shoulder", type=cyl, size=(0.6 * b.radius_m, 0.008, 0),
+            pos=(0, 0, b.half_height_m + 0.008), mass=0.005, rgba=(0.55, 0.8, 0.95, 0.9), **obj,
+        )  # fmt: skip
+        bottle.add_geom(
+            name="bottle_neck", type=cyl, size=(b.neck_radius_m, b.neck_half_height_m, 0),
+            pos=(0, 0, self._neck_top() - b.neck_half_height_m), mass=0.003,
+            rgba=(0.9, 0.9, 0.9, 1), **obj,
+        )  # fmt: skip
+        bottle.add_site(name="neck_top", pos=(0, 0, self._neck_top()))
+        follower = bottle.add_body(name="thread_follower", pos=(0, 0, self._neck_top() + _GAP))
+        follower.mass, follower.inertia, follower.explicitinertial = 1e-3, (1e-7,) * 3, True
+        follower.add_joint(
+            name="cap_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=(0, 0, 1),
+            range=(0.0, 0.02), armature=1e-3,
+        )  # fmt: skip
+        follower.add_joint(
+            name="cap_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=(0, 0, 1),
+            range=(-0.3, 2 * np.pi * (t.release_turns + 0.5)), armature=1e-5,
+            frictionloss=t.hinge_friction_nm,
+        )  # fmt: skip
+        cap = spec.worldbody.add_body(name="cap", pos=(0.15, 0.0, z0 + self._neck_top() + _GAP))
+        cap.add_freejoint(name="cap_free")
+        skirt_h = 0.008
+        n = c.skirt_boxes
+        m_each = c.mass_kg / (n + 1)
+        cap.add_geom(
+            name="cap_top", type=cyl, size=(c.radius_m, 0.002, 0), pos=(0, 0, 0.002),
+            mass=m_each, rgba=(0.9, 0.25, 0.2, 1), **obj,
+        )  # fmt: skip
+        r_mid = c.radius_m - 0.0015
+        half_t = r_mid * np.tan(np.pi / n) + 0.0005
+        for k in range(n):
+            a = 2 * np.pi * k / n
+            cap.add_geom(
+                name=f"cap_skirt{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=(0.0015, half_t, skirt_h), pos=(r_mid * np.cos(a), r_mid * np.sin(a), -skirt_h + 0.004),
+                quat=_yaw_quat(a), mass=m_each, rgba=(0.9, 0.25, 0.2, 1), **obj,
+            )  # fmt: skip
+        spec.add_equality(
+            name="thread", type=mujoco.mjtEq.mjEQ_JOINT, name1="cap_slide", name2="cap_hinge",
+            data=np.r_[0.0, t.pitch_m / (2 * np.pi), 0, 0, 0, np.zeros(7)],
+        )  # fmt: skip
+        spec.add_equality(
+            name="cap_on_thread", type=mujoco.mjtEq.mjEQ_WELD, name1="cap",
+            name2="thread_follower", objtype=mujoco.mjtObj.mjOBJ_BODY,
+            solref=(0.005, 1.0),
+        )  # fmt: skip
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        self.bottle = model.body("bottle").id
+        self.cap = model.body("cap").id
+        self.wall = model.geom("bottle_wall").id
+        self.bottle_geoms = np.flatnonzero(model.geom_bodyid == self.bottle)
+        self.cap_geoms = np.flatnonzero(model.geom_bodyid == self.cap)
+        self.object_geoms = np.r_[self.bottle_geoms, self.cap_geoms]
+        self.robot_geom = (model.geom_contype == C.CONTYPE["left"]) | (
+            model.geom_contype == C.CONTYPE["right"]
+        )
+        self.eq_thread = model.equality("thread").id
+        self.eq_weld = model.equality("cap_on_thread").id
+        self.hinge_q = model.joint("cap_hinge").qposadr[0]
+        self.hinge_dof = model.joint("cap_hinge").dofadr[0]
+        self.bottle_q = model.joint("bottle_free").qposadr[0]
+        self.bottle_v = model.joint("bottle_free").dofadr[0]
+        self.cap_q = model.joint("cap_free").qposadr[0]
+        self.cap_v = model.joint("cap_free").dofadr[0]
+        self.neck_site = model.site("neck_top").id
+        self.cap_offset = model.body_pos[model.body("thread_follower").id].copy()
+
+    # ---------------------------------------------------------------------------- reset
+    def reset(self, model, pristine, data, rng) -> None:
+        r = self.spec.randomization
+        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
+        scale = u(r.radius_scale)
+        w = self.wall
+        model.geom_size[w, 0] = pristine.geom_size[w, 0] * scale
+        model.geom_rbound[w] = np.hypot(model.geom_size[w, 0], model.geom_size[w, 1])
+        model.geom_aabb[w, 3:5] = model.geom_size[w, 0]
+        ms = u(r.mass_scale)
+        model.body_mass[self.bottle] = pristine.body_mass[self.bottle] * ms
+        model.body_inertia[self.bottle] = pristine.body_inertia[self.bottle] * ms
+        mu = u(r.friction)
+        model.geom_friction[self.object_geoms, 0] = mu
+        model.dof_frictionloss[self.hinge_dof] = self.spec.thread.hinge_friction_nm + u(r.tightness_nm)
+        pos = np.array([u(r.bottle_x), u(r.bottle_y), TABLE_Z + self.spec.bottle.half_height_m + 1e-4])
+        quat = _yaw_quat(u(r.bottle_yaw))
+        data.qpos[self.bottle_q : self.bottle_q + 7] = np.r_[pos, quat]
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, quat)
+        data.qpos[self.cap_q : self.cap_q + 7] = np.r_[pos + rot.reshape(3, 3) @ self.cap_offset, quat]
+        data.eq_active[[self.eq_thread, self.eq_weld]] = 1
+
+    def after_step(self, model, data) -> None:
+        if data.eq_active[self.eq_thread] and self.turns(data) >= self.spec.thread.release_turns:
+            data.eq_active[[self.eq_thread, self.eq_weld]] = 0  # the thread has run out
+
+    # ------------------------------------------------------------------------- judging
+    def turns(self, data: mujoco.MjData) -> float:
+        """Cap turns unscrewed (counter-clockwise seen from above)."""
+        return float(data.qpos[self.hinge_q] / (2 * np.pi))
+
+    def threaded(self, data: mujoco.MjData) -> bool:
+        return bool(data.eq_active[self.eq_thread])
+
+    def axial_pull_n(self, data: mujoco.MjData) -> float:
+        """Upward pull N carried by the thread equality (0 once released)."""
+        if not self.threaded(data):
+            return 0.0
+        rows = np.flatnonzero(
+            (data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
+            & (data.efc_id[: data.nefc] == self.eq_thread)
+        )
+        return float(max(0.0, -data.efc_force[rows].sum())) if rows.size else 0.0
+
+    def contact_loads(self, model, data) -> tuple[float, float]:
+        """Total normal force N of robot geoms on (bottle, cap)."""
+        n = data.ncon
+        if n == 0:
+            return 0.0, 0.0
+        g = data.contact.geom[:n]
+        robot = self.robot_geom[g[:, 0]] | self.robot_geom[g[:, 1]]
+        body = model.geom_bodyid[g]
+        on_bottle = robot & ((body[:, 0] == self.bottle) | (body[:, 1] == self.bottle))
+        on_cap = robot & ((body[:, 0] == self.cap) | (body[:, 1] == self.cap))
+        f6 = np.zeros(6)
+        loads = []
+        for sel in (on_bottle, on_cap):
+            total = 0.0
+            for cid in np.flatnonzero(sel):
+                mujoco.mj_contactForce(model, data, int(cid), f6)
+                total += f6[0]
+            loads.append(total)
+        return loads[0], loads[1]
+
+    def evaluate(self, model, data) -> TaskStatus:
+        lim = self.spec.limits
+        wall_n, cap_n = self.contact_loads(model, data)
+        pull = self.axial_pull_n(data)
+        tilt = tilt_deg(data.xmat[self.bottle])
+        neck_z = data.site_xpos[self.neck_site, 2]
+        lift = float(data.xpos[self.cap, 2] - neck_z - _GAP)
+        vz_bottle = data.qvel[self.bottle_v + 2]
+        vz_cap = data.qvel[self.cap_v + 2]
+        failure = None
+        if pull > lim.strip_force_n:
+            failure = "strip"
+        elif wall_n > lim.crush_force_n or cap_n > lim.cap_crush_force_n:
+            failure = "crush"
+        elif (
+            min(vz_bottle, vz_cap) < -lim.drop_speed_mps
+            or data.xpos[self.bottle, 2] < TABLE_Z - 0.05
+            or lift < -0.03
+        ):
+            failure = "drop"
+        elif tilt > lim.tip_deg:
+            failure = "tip"
+        turns = self.turns(data)
+        released = not self.threaded(data)
+        success = released and lift >= lim.lift_m and cap_n > 0.0 and tilt <= lim.tip_deg
+        progress = 0.8 * min(max(turns, 0.0) / self.spec.thread.release_turns, 1.0)
+        progress += 0.2 * float(np.clip(lift / lim.lift_m, 0.0, 1.0)) if released else 0.0
+        terms = {
+            "cap_turns": turns, "cap_lift_m": lift, "axial_pull_n": pull,
+            "bottle_wall_force_n": wall_n, "cap_force_n": cap_n, "bottle_tilt_deg": tilt,
+            "released": float(released),
+        }  # fmt: skip
+        return TaskStatus(success, failure, float(progress), terms)
+
+    # ---------------------------------------------------------------------- start pose
+    def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        # Left: palm facing the bottle from +y, fingers forward (+x), thumb up.
+        left = np.column_stack([(0, -1, 0), (0, 0, -1), (1, 0, 0)]).astype(float)
+        # Right: fingers down over the cap, palm normal +x, thumb toward -y.
+        right = np.column_stack([(1, 0, 0), (0, -1, 0), (0, 0, -1)]).astype(float)
+        return [
+            (np.array([0.05, 0.16, TABLE_Z + 0.08]), left),
+            (np.array([0.15, -0.02, TABLE_Z + 0.30]), right),
+        ]
+
+    def privileged_state(self, model, data) -> dict[str, np.ndarray]:
+        return {
+            "bottle_pos": data.xpos[self.bottle].copy(),
+            "bottle_xmat": data.xmat[self.bottle].reshape(3, 3).copy(),
+            "cap_pos": data.xpos[self.cap].copy(),
+            "cap_xmat": data.xmat[self.cap].reshape(3, 3).copy(),
+            "neck_top": data.site_xpos[self.neck_site].copy(),
+            "bottle_radius": np.array(model.geom_size[self.wall, 0]),
+            "cap_turns": np.array(self.turns(data)),
+            "threaded": np.array(float(self.threaded(data))),
+        }
