@@ -16,9 +16,9 @@ TABLE_Z = 0.75  # table top height, m
 # Arm bases on the near table edge, facing +x (the workspace); left arm on +y.
 BASE_POS = {"left": (-0.42, 0.28, TABLE_Z), "right": (-0.42, -0.28, TABLE_Z)}
 BASE_QUAT = {"left": (0.70710678, 0.0, 0.0, 0.70710678), "right": (0.70710678, 0.0, 0.0, 0.70710678)}
-# End-effector point in the flange (= palm) frame: in front of the palm, where the
-# thumb meets the index and middle fingers in a pinch.
-EE_POS = (0.045, 0.0, 0.14)
+# End-effector point in the flange (= palm) frame: 3.4 cm in front of the palm, where the
+# thumb pad meets the curled index pad in a pinch (found by least squares on the FK).
+EE_POS = (0.034, 0.020, 0.095)
 
 
 def add_robot(spec: mujoco.MjSpec, with_hands: bool = True) -> None:

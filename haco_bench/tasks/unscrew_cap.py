@@ -25,6 +25,11 @@ from haco_bench.tasks.base import Task, TaskStatus
 from haco_bench.tasks.spec import TaskSpec
 
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
+# Thread and cap weld: near-hard (impedance 0.999+) and fast (2 timesteps). MuJoCo's soft
+# constraints scale with the effective mass, and the follower and cap weigh grams, so
+# default solref/solimp let a 5 N pull stretch the thread by centimetres.
+_EQ_SOLREF = (0.004, 1.0)
+_EQ_SOLIMP = (0.999, 0.9999, 0.001, 0.5, 2.0)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -125,7 +130,7 @@ class UnscrewCap(Task):
         follower.mass, follower.inertia, follower.explicitinertial = 1e-3, (1e-7,) * 3, True
         follower.add_joint(
             name="cap_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=(0, 0, 1),
-            range=(0.0, 0.02), armature=1e-3,
+            range=(0.0, 0.02), armature=0.5,
         )  # fmt: skip
         follower.add_joint(
             name="cap_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=(0, 0, 1),
@@ -153,11 +158,14 @@ class UnscrewCap(Task):
         spec.add_equality(
             name="thread", type=mujoco.mjtEq.mjEQ_JOINT, name1="cap_slide", name2="cap_hinge",
             data=np.r_[0.0, t.pitch_m / (2 * np.pi), 0, 0, 0, np.zeros(7)],
+            solref=_EQ_SOLREF, solimp=_EQ_SOLIMP,
         )  # fmt: skip
         spec.add_equality(
             name="cap_on_thread", type=mujoco.mjtEq.mjEQ_WELD, name1="cap",
             name2="thread_follower", objtype=mujoco.mjtObj.mjOBJ_BODY,
-            solref=(0.005, 1.0),
+            # anchor 0, relpose all zero = "take it from qpos0", torquescale 1
+            data=np.r_[np.zeros(10), 1.0, 0.0],
+            solref=_EQ_SOLREF, solimp=_EQ_SOLIMP,
         )  # fmt: skip
 
     def bind(self, model: mujoco.MjModel) -> None:
@@ -180,6 +188,7 @@ class UnscrewCap(Task):
         self.cap_v = model.joint("cap_free").dofadr[0]
         self.neck_site = model.site("neck_top").id
         self.cap_offset = model.body_pos[model.body("thread_follower").id].copy()
+        self._released_turns = None
 
     # ---------------------------------------------------------------------------- reset
     def reset(self, model, pristine, data, rng) -> None:
@@ -203,14 +212,20 @@ class UnscrewCap(Task):
         mujoco.mju_quat2Mat(rot, quat)
         data.qpos[self.cap_q : self.cap_q + 7] = np.r_[pos + rot.reshape(3, 3) @ self.cap_offset, quat]
         data.eq_active[[self.eq_thread, self.eq_weld]] = 1
+        self._released_turns = None
+
 
     def after_step(self, model, data) -> None:
         if data.eq_active[self.eq_thread] and self.turns(data) >= self.spec.thread.release_turns:
             data.eq_active[[self.eq_thread, self.eq_weld]] = 0  # the thread has run out
+            self._released_turns = self.turns(data)
 
     # ------------------------------------------------------------------------- judging
     def turns(self, data: mujoco.MjData) -> float:
-        """Cap turns unscrewed (counter-clockwise seen from above)."""
+        """Cap turns unscrewed (counter-clockwise seen from above); frozen at release,
+        after which the hidden follower no longer moves with the cap."""
+        if self._released_turns is not None and not self.threaded(data):
+            return self._released_turns
         return float(data.qpos[self.hinge_q] / (2 * np.pi))
 
     def threaded(self, data: mujoco.MjData) -> bool:
@@ -260,14 +275,14 @@ class UnscrewCap(Task):
             failure = "strip"
         elif wall_n > lim.crush_force_n or cap_n > lim.cap_crush_force_n:
             failure = "crush"
+        elif tilt > lim.tip_deg:
+            failure = "tip"
         elif (
             min(vz_bottle, vz_cap) < -lim.drop_speed_mps
             or data.xpos[self.bottle, 2] < TABLE_Z - 0.05
             or lift < -0.03
         ):
             failure = "drop"
-        elif tilt > lim.tip_deg:
-            failure = "tip"
         turns = self.turns(data)
         released = not self.threaded(data)
         success = released and lift >= lim.lift_m and cap_n > 0.0 and tilt <= lim.tip_deg
@@ -284,11 +299,11 @@ class UnscrewCap(Task):
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         # Left: palm facing the bottle from +y, fingers forward (+x), thumb up.
         left = np.column_stack([(0, -1, 0), (0, 0, -1), (1, 0, 0)]).astype(float)
-        # Right: fingers down over the cap, palm normal +x, thumb toward -y.
-        right = np.column_stack([(1, 0, 0), (0, -1, 0), (0, 0, -1)]).astype(float)
+        # Right: palm down over the cap, fingers forward (+x), thumb toward +y.
+        right = np.column_stack([(0, 0, -1), (0, 1, 0), (1, 0, 0)]).astype(float)
         return [
             (np.array([0.05, 0.16, TABLE_Z + 0.08]), left),
-            (np.array([0.15, -0.02, TABLE_Z + 0.30]), right),
+            (np.array([0.15, 0.0, TABLE_Z + 0.28]), right),
         ]
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:

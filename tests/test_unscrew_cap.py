@@ -1,0 +1,187 @@
+"""UnscrewCap physics: every failure detector fires from a physical action, the thread
+advances 3 mm per turn and releases after 1.5 turns, and the model is honest."""
+
+from __future__ import annotations
+
+import contextlib
+
+import mujoco
+import numpy as np
+import pytest
+
+from haco_bench.control import mat_to_rot6d
+from haco_bench.envs.base import HACoEnv
+
+
+@pytest.fixture
+def env():
+    e = HACoEnv(task="unscrew_cap", cameras=())
+    e.reset(seed=0)
+    yield e
+    e.close()
+
+
+def hold_action(env: HACoEnv) -> np.ndarray:
+    """The action that keeps both EE poses and the hands where they are."""
+    d = env.data
+    a = np.zeros(62)
+    for k, s in enumerate(env._ee_sites):
+        o = 9 * k
+        a[o : o + 3] = d.site_xpos[s]
+        a[o + 3 : o + 9] = mat_to_rot6d(d.site_xmat[s])
+    a[18:] = d.qpos[env._q_hand]
+    return a
+
+
+def run(env, action, steps, on_step=None):
+    info = {}
+    for _ in range(steps):
+        if on_step:
+            on_step()
+        _, _, terminated, _, info = env.step(action)
+        if terminated:
+            break
+    return info
+
+
+def pull_cap(env, force_n=0.0, torque_nm=0.0):
+    """A wrench on the cap about/along the bottle axis, and the opposite wrench on the
+    bottle (what a stabilising hand supplies), each control step."""
+    t, d = env.task, env.data
+
+    def apply():
+        d.xfrc_applied[t.cap, 2], d.xfrc_applied[t.cap, 5] = force_n, torque_nm
+        d.xfrc_applied[t.bottle, 2], d.xfrc_applied[t.bottle, 5] = -force_n, -torque_nm
+
+    return apply
+
+
+@contextlib.contextmanager
+def turning_cap(env, speed_rad_s=3.0):
+    """A torque on the cap, updated every physics step (the cap weighs 20 g: control-rate
+    regulation would spin it up to hundreds of rad/s), that overcomes the thread friction
+    and holds its spin relative to the bottle at `speed_rad_s`, like a turning hand; the
+    bottle gets the opposite torque plus damping, like a stabilising hand."""
+    t = env.task
+
+    def control(m, d):
+        if not t.threaded(d):  # the thread ran out: the hand stops turning
+            d.xfrc_applied[[t.cap, t.bottle], 5] = 0.0
+            return
+        spin = d.qvel[t.hinge_dof]
+        torque = 1.2 * m.dof_frictionloss[t.hinge_dof] + 0.01 * (speed_rad_s - spin)
+        d.xfrc_applied[t.cap, 5] = torque
+        d.xfrc_applied[t.bottle, 5] = -torque - 0.005 * d.qvel[t.bottle_v + 5]
+
+    mujoco.set_mjcb_control(control)
+    try:
+        yield
+    finally:
+        mujoco.set_mjcb_control(None)
+        env.data.xfrc_applied[:] = 0.0
+
+
+def test_pull_on_threaded_cap_strips(env):
+    a = hold_action(env)
+    small = run(env, a, 10, pull_cap(env, 6.0))
+    assert small["failure"] is None
+    # the thread carries the pull, less the cap's weight (0.2 N)
+    assert small["task/axial_pull_n"] == pytest.approx(6.0 - 0.2, abs=0.6)
+    assert small["task/cap_lift_m"] < 0.002  # and holds the cap on the neck (thread compliance)
+    big = run(env, a, 20, pull_cap(env, 25.0))
+    assert big["failure"] == "strip"
+
+
+def test_thread_pitch_and_release(env):
+    """Turning the cap (a torque about its axis) advances it 3 mm/turn; at 1.5 turns the
+    equalities switch off and the cap is a free body on the neck."""
+    t, d, m = env.task, env.data, env.model
+    a = hold_action(env)
+    z0 = d.xpos[t.cap, 2]
+    with turning_cap(env):
+        info = run(env, a, 40)
+        turns = info["task/cap_turns"]
+        assert 0.2 < turns < 1.5
+        rise = d.qpos[m.joint("cap_slide").qposadr[0]]
+        # 3 mm per turn, less up to 0.4 mm of thread-equality compliance under the cap weight
+        assert rise == pytest.approx(0.003 * turns, abs=4e-4)
+        info = run(env, a, 400)
+    assert info["task/released"] == 1.0
+    assert d.eq_active[t.eq_thread] == 0 and d.eq_active[t.eq_weld] == 0
+    assert info["failure"] is None
+    # Free now: a small lift takes it off the neck with no thread force.
+    d.xfrc_applied[:] = 0.0
+    lift = run(env, a, 5, lambda: d.xfrc_applied.__setitem__((t.cap, 2), 0.3))
+    assert lift["task/axial_pull_n"] == 0.0
+    assert d.xpos[t.cap, 2] > z0
+
+
+def test_released_bottle_drops(env):
+    t, d, m = env.task, env.data, env.model
+    q = m.joint("bottle_free").qposadr[0]
+    cq = m.joint("cap_free").qposadr[0]
+    d.qpos[q + 2] += 0.08  # the bottle is let go 8 cm above the table
+    d.qpos[cq + 2] += 0.08
+    mujoco.mj_forward(m, d)
+    info = run(env, hold_action(env), 20)
+    assert info["failure"] == "drop"
+
+
+def test_pressing_down_on_cap_crushes(env):
+    """The stiff arm drives the right palm down through the cap: the load on the cap
+    passes the crush limit (the thin-walled bottle buckles and spills)."""
+    t, d = env.task, env.data
+    a = hold_action(env)
+    start = a[9:12].copy()
+    target = d.xpos[t.cap] + [0.0, 0.0, -0.03]
+    info = {}
+    for k in range(80):
+        f = min(1.0, (k + 1) / 40)
+        a[9:11] = start[:2] + f * (target[:2] - start[:2])
+        a[11] = start[2] + f * (target[2] - start[2] + 0.0)
+        _, _, term, _, info = env.step(a)
+        if term:
+            break
+    assert info["failure"] == "crush"
+    assert info["task/cap_force_n"] > env.task.spec.limits.cap_crush_force_n
+
+
+def test_gentle_push_at_neck_tips(env):
+    """A slow, light push on the neck tilts the bottle past the limit without crushing."""
+    t, d = env.task, env.data
+    a = hold_action(env)
+    info = run(env, a, 40, lambda: d.xfrc_applied.__setitem__((t.bottle, 0), 0.0))
+    assert info["failure"] is None
+    push = lambda: d.xfrc_applied.__setitem__((t.bottle, slice(0, 3)), [0.8, 0.0, 0.0])  # noqa: E731
+    # apply at the neck: a force at the COM plus the moment it makes about the COM
+    arm = d.site_xpos[t.neck_site] - d.xipos[t.bottle]
+
+    def push_at_neck():
+        push()
+        d.xfrc_applied[t.bottle, 3:] = np.cross(arm, [0.8, 0.0, 0.0])
+
+    info = run(env, a, 60, push_at_neck)
+    assert info["failure"] == "tip"
+
+
+def test_no_equality_ties_an_object_to_the_robot(env):
+    m = env.model
+    robot = {b for b in range(m.nbody) if m.body(b).name.startswith(("left_", "right_"))}
+    for e in range(m.neq):
+        objs = {int(m.eq_obj1id[e]), int(m.eq_obj2id[e])}
+        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
+            objs = {int(m.jnt_bodyid[i]) for i in objs}
+        assert not (objs & robot), f"equality {m.equality(e).name} touches the robot"
+    assert m.nmocap == 0
+
+
+def test_reset_randomises_and_clears_thread(env):
+    t, d, m = env.task, env.data, env.model
+    env.reset(seed=1)
+    r1 = (m.geom_size[t.wall, 0], d.xpos[t.bottle].copy(), m.dof_frictionloss[t.hinge_dof])
+    run(env, hold_action(env), 200, lambda: d.xfrc_applied.__setitem__((t.cap, 5), 0.2))
+    env.reset(seed=2)
+    r2 = (m.geom_size[t.wall, 0], d.xpos[t.bottle].copy(), m.dof_frictionloss[t.hinge_dof])
+    assert r1[0] != r2[0] and not np.allclose(r1[1], r2[1]) and r1[2] != r2[2]
+    assert d.eq_active[t.eq_thread] == 1 and abs(t.turns(d)) < 1e-3
+    assert np.all(d.xfrc_applied == 0)
