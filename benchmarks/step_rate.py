@@ -1,0 +1,137 @@
+"""Env steps/s of HACo/UnscrewCap-v0 next to the raw physics rate of the same model.
+
+For each phase (random actions; both hands in contact with the bottle and cap) the env
+is stepped and the MuJoCo states at each control step are recorded; the raw reference
+replays `mj_step` × substeps from the same states on the same compiled model, so the
+ratio isolates what the env adds (IK, sensing, task checks, rendering).
+
+    python benchmarks/step_rate.py [--steps 100] [--workers-check]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from haco_bench.control import mat_to_rot6d  # noqa: E402
+from haco_bench.envs.base import HACoEnv  # noqa: E402
+
+STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+def hold_action(env: HACoEnv) -> np.ndarray:
+    d, a = env.data, np.zeros(62)
+    for k, s in enumerate(env._ee_sites):
+        a[9 * k : 9 * k + 3] = d.site_xpos[s]
+        a[9 * k + 3 : 9 * k + 9] = mat_to_rot6d(d.site_xmat[s])
+    a[18:] = np.clip(d.qpos[env._q_hand], env.action_space.low[18:], env.action_space.high[18:])
+    return a
+
+
+def contact_actions(env: HACoEnv, n: int) -> list[np.ndarray]:
+    """Left palm pressed on the bottle wall with the fingers closing round it; right hand
+    pressing its fingers on the cap top: a two-hand contact phase (~20-40 contacts)."""
+    t, d = env.task, env.data
+    a = hold_action(env)
+    bottle, cap = d.xpos[t.bottle].copy(), d.xpos[t.cap].copy()
+    out = []
+    for k in range(n):
+        f = min(1.0, (k + 1) / (n // 2))
+        b = a.copy()
+        b[0:3] = a[0:3] + f * (bottle + [-0.03, 0.04, 0.0] - a[0:3])
+        b[9:12] = a[9:12] + f * (cap + [-0.09, -0.02, 0.045] - a[9:12])
+        q = np.zeros(44)
+        q[[5, 9, 13, 18]] = 0.9 * f  # left MCP flexion
+        q[[7, 11, 15, 20]] = 0.9 * f  # left PIP
+        q[22 + 5], q[22 + 9] = 0.3 * f, 0.3 * f  # right index/middle MCP
+        b[18:] = q
+        out.append(b)
+    return out
+
+
+def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> dict:
+    env = HACoEnv(task="unscrew_cap", cameras=cameras)
+    env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    if phase == "random":
+        lo, hi = env.action_space.low, env.action_space.high
+        base = hold_action(env)
+        acts = []
+        for _ in range(steps):
+            a = rng.uniform(lo, hi)
+            a[:18] = base[:18] + rng.normal(0, 0.02, 18)  # EE near the start pose
+            acts.append(a)
+    else:
+        acts = contact_actions(env, steps + 40)
+        for a in acts[:40]:  # get into contact first (not timed)
+            env.step(a)
+        acts = acts[40:]
+    size = mujoco.mj_stateSize(env.model, STATE)
+    states, ctrls, ncon = [], [], []
+    t0 = time.perf_counter()
+    for a in acts:
+        s = np.empty(size)
+        mujoco.mj_getState(env.model, env.data, s, STATE)
+        states.append(s)
+        env.step(a)
+        ctrls.append(env.data.ctrl.copy())
+        ncon.append(env.data.ncon)
+    env_s = time.perf_counter() - t0
+    # raw physics from the same states, same model, same controls
+    m, d = env.model, mujoco.MjData(env.model)
+    t0 = time.perf_counter()
+    for s, c in zip(states, ctrls):
+        mujoco.mj_setState(m, d, s, STATE)
+        d.ctrl[:] = c
+        mujoco.mj_step(m, d, env.n_substeps)
+    raw_s = time.perf_counter() - t0
+    env.close()
+    return {
+        "env_steps_per_s": steps / env_s,
+        "raw_steps_per_s": steps / raw_s,
+        "ratio": raw_s / env_s,
+        "mean_contacts": float(np.mean(ncon)),
+    }
+
+
+def _worker(args):
+    cameras, steps, seed = args
+    return measure(cameras, "random", steps, seed)["env_steps_per_s"]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--no-workers", action="store_true", help="skip the 1-vs-2 process check")
+    args = p.parse_args()
+    print(f"HACo/UnscrewCap-v0 step rate, {args.steps} control steps per row, {os.cpu_count()} CPUs")
+    print(f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}")
+    for phase in ("random", "contact"):
+        for cams in ((), ("ego", "left_wrist", "right_wrist")):
+            r = measure(cams, phase, args.steps)
+            name = "none" if not cams else "3 x 128^2"
+            print(
+                f"{phase:8s} {name:22s} {r['env_steps_per_s']:9.1f} {r['raw_steps_per_s']:9.1f} "
+                f"{r['ratio']:6.2f} {r['mean_contacts']:8.1f}"
+            )
+    if not args.no_workers:
+        t0 = time.perf_counter()
+        _worker(((), args.steps, 0))
+        one = time.perf_counter() - t0
+        with mp.get_context("spawn").Pool(2) as pool:
+            pool.map(_worker, [((), 5, 0)] * 2)  # warm-up: imports and model build
+            t0 = time.perf_counter()
+            pool.map(_worker, [((), args.steps, 0), ((), args.steps, 1)])
+            two = time.perf_counter() - t0
+        print(f"2 worker processes: {2 * one / two:.2f} x the throughput of one (same work per process)")
+
+
+if __name__ == "__main__":
+    main()
