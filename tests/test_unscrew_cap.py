@@ -11,6 +11,7 @@ import pytest
 
 from haco_bench.control import mat_to_rot6d
 from haco_bench.envs.base import HACoEnv
+from haco_bench.expert import cap_press_turn
 
 
 @pytest.fixture
@@ -116,6 +117,38 @@ def test_thread_pitch_and_release(env):
     assert d.xpos[t.cap, 2] > z0
 
 
+def test_fingertips_turn_cap_by_friction_until_thread_releases():
+    """Index and middle fingertips pressed on the cap top and turned with the wrist:
+    friction alone turns the cap, it rises 3 mm per turn, and after 1.5 turns the
+    thread runs out and the cap is a free body."""
+    env = HACoEnv(task="unscrew_cap", cameras=())
+    env.reset(seed=1)
+    t, d, m = env.task, env.data, env.model
+    slide = m.joint("cap_slide").qposadr[0]
+    pad_force, turns, rise = [], [], []
+    info = {}
+    for action in cap_press_turn(env):
+        _, _, terminated, _, info = env.step(action)
+        assert not terminated, info["failure"]
+        pad_force.append(info["fingertip_force"][6:8].sum())  # right index + middle
+        if t.threaded(d):
+            turns.append(info["task/cap_turns"])
+            rise.append(d.qpos[slide])
+    assert info["task/released"] == 1.0 and d.eq_active[t.eq_thread] == 0
+    assert turns[-1] > 1.4
+    # the cap turned only while the fingertips pressed on it
+    pad_force, dturn = np.array(pad_force[: len(turns)]), np.diff(turns, prepend=0.0)
+    assert dturn[pad_force < 0.05].sum() < 0.02
+    assert np.median(pad_force[dturn > 1e-3]) > 1.0
+    # 3 mm per turn, read while the fingers are lifted (the thread equality yields
+    # ~0.1 mm/N under the press, a modelling compliance, not a thread property)
+    rise, turns = np.array(rise), np.array(turns)
+    free = np.flatnonzero(pad_force < 0.05)
+    pitch = np.polyfit(turns[free], rise[free], 1)[0]
+    assert pitch == pytest.approx(0.003, rel=0.1)
+    env.close()
+
+
 def test_released_bottle_drops(env):
     t, d, m = env.task, env.data, env.model
     q = m.joint("bottle_free").qposadr[0]
@@ -128,19 +161,12 @@ def test_released_bottle_drops(env):
 
 
 def test_pressing_down_on_cap_crushes(env):
-    """The stiff arm drives the right palm down through the cap: the load on the cap
+    """The stiff arm drives the fingertips 3 cm down through the cap: the load on the cap
     passes the crush limit (the thin-walled bottle buckles and spills)."""
-    t, d = env.task, env.data
-    a = hold_action(env)
-    start = a[9:12].copy()
-    target = d.xpos[t.cap] + [0.0, 0.0, -0.03]
     info = {}
-    for k in range(80):
-        f = min(1.0, (k + 1) / 40)
-        a[9:11] = start[:2] + f * (target[:2] - start[:2])
-        a[11] = start[2] + f * (target[2] - start[2] + 0.0)
-        _, _, term, _, info = env.step(a)
-        if term:
+    for action in cap_press_turn(env, depth_m=0.03, cycles=1):
+        _, _, terminated, _, info = env.step(action)
+        if terminated:
             break
     assert info["failure"] == "crush"
     assert info["task/cap_force_n"] > env.task.spec.limits.cap_crush_force_n

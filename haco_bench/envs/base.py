@@ -21,12 +21,10 @@ SETTLE_S = 0.1  # physics time after reset before the first observation (objects
 
 @functools.lru_cache(maxsize=16)
 def _initial_arm_q(cls: type[Task], spec) -> np.ndarray:
-    """Arm joints (12,) reaching the task's start EE poses: IK from the UR home pose."""
+    """Arm joints (12,) reaching the task's start EE poses: IK from the ARM_SEED branch."""
     task = cls(spec)
     ik = ArmIK(dt=0.05, iterations=4)
-    home = np.array(C.ARM_HOME * 2)
-    q0 = task.initial_arm_q_hint() if hasattr(task, "initial_arm_q_hint") else home
-    ik.reset(q0)
+    ik.reset(np.concatenate([C.ARM_SEED[s] for s in C.SIDES]))
     ik.posture.set_target(ik.configuration.q)
     for _ in range(200):
         q = ik.solve(task.initial_ee())

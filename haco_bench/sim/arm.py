@@ -46,9 +46,10 @@ def add_arm(
     body = base
     for (name, bpos, bquat, axis, rng, mass), joint in zip(C.ARM_BODIES, C.ARM_JOINTS):
         body = body.add_body(name=p + name, pos=bpos, quat=bquat)
+        body.gravcomp = 1.0  # the UR controller compensates gravity (no servo sag)
         body.add_joint(
             name=p + joint, type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
-            range=(-rng, rng), armature=C.ARM_ARMATURE,
+            range=(-rng, rng), armature=C.ARM_ARMATURE, actgravcomp=True,
         )  # fmt: skip
         for k, (a, b, r) in enumerate(_LINK_GEOMS[name]):
             _capsule(body, f"{p}{name}_geom{k}", a, b, r, side, mass if k == 0 else 0.0, rgba)

@@ -90,6 +90,14 @@ ARM_SERVO = {
 }  # fmt: skip
 ARM_MAX_SPEED = 3.14  # rad/s, UR5e joint speed limit
 ARM_HOME = (-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
+# Seeds for the IK that finds each task's start pose: the solution branches that keep
+# each arm's wrist on its own side of the workspace (the UR's lateral offsets point the
+# same way on both arms, so the mirrored branch is not the same joint values). Found by
+# searching IK seeds for the largest clearance between the two arms' links.
+ARM_SEED = {
+    "left": (2.26, -2.18, -2.53, 1.56, 0.88, 0.0),
+    "right": (-1.26, -1.38, 1.82, -0.44, 1.88, 4.71),
+}
 
 # Fingertip pads (soft elastomer capsules in each distal body; axis along local x).
 PAD_RADIUS = {"thumb": 0.00943, "finger": 0.00806}

@@ -96,6 +96,10 @@ def add_hand(mount: mujoco.MjsBody, side: str, rgba=(0.85, 0.82, 0.78, 1.0)) -> 
     ct, ca = C.CONTYPE[side], C.CONAFFINITY[side]
     axis = (0, 0, 1) if side == "left" else (0, 0, -1)
     palm = mount.add_body(name=p + "palm")
+    # Gravity compensation of the hand's own links: applied through the arm servos
+    # (arm joints have actgravcomp) and passively at the hand joints, so the hand joint
+    # torques read the loads of held objects, not the fingers' own weight.
+    palm.gravcomp = 1.0
     palm.mass = 0.72
     palm.ipos = _mirror_pos((-0.004, 0.002, 0.05), side)
     palm.inertia = (1.4e-3, 1.1e-3, 5.0e-4)  # box inertia of the 0.72 kg palm block
@@ -112,6 +116,7 @@ def add_hand(mount: mujoco.MjsBody, side: str, rgba=(0.85, 0.82, 0.78, 1.0)) -> 
             name=p + name, pos=_mirror_pos(pos, side), quat=_mirror_quat(quat, side)
         )
         bodies[name] = b
+        b.gravcomp = 1.0  # the arm carries the hand's weight (see add_hand)
         b.mass = mass
         b.ipos = (0.015, 0, 0) if mass > 0.005 else (0, 0, 0)
         i = mass * 1e-2**2 if mass > 0.005 else 1e-7

@@ -299,10 +299,10 @@ class UnscrewCap(Task):
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         # Left: palm facing the bottle from +y, fingers forward (+x), thumb up.
         left = np.column_stack([(0, -1, 0), (0, 0, -1), (1, 0, 0)]).astype(float)
-        # Right: palm down over the cap, fingers forward (+x), thumb toward +y.
-        right = np.column_stack([(0, 0, -1), (0, 1, 0), (1, 0, 0)]).astype(float)
+        # Right: fingers pointing down over the cap, palm facing +x, thumb toward -y.
+        right = np.column_stack([(1, 0, 0), (0, -1, 0), (0, 0, -1)]).astype(float)
         return [
-            (np.array([0.05, 0.16, TABLE_Z + 0.08]), left),
+            (np.array([0.05, 0.30, TABLE_Z + 0.20]), left),
             (np.array([0.15, 0.0, TABLE_Z + 0.28]), right),
         ]
 

@@ -1,0 +1,92 @@
+"""Scripted, force-blind motion primitives over privileged object state.
+
+`cap_press_turn` is the UnscrewCap turning primitive: the right hand points its fingers
+down, presses the index and middle fingertips on the cap top and turns about the cap
+axis with the wrist (wrist_3 is the flange axis, vertical here), then lifts, turns back
+and presses again (regrasp cycles). Turning comes only from fingertip friction; the
+press depth is a position target, so the force it makes is whatever the pad and arm
+compliance give (force-blind, as a retargeted operator pose).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from haco_bench.control import mat_to_rot6d
+from haco_bench.sim.robot import EE_POS
+
+# Fingers down, palm facing +x, thumb toward -y (the UnscrewCap start orientation).
+FINGERS_DOWN = np.column_stack([(1, 0, 0), (0, -1, 0), (0, 0, -1)]).astype(float)
+# Point of the hand (palm frame) between the index and middle fingertips.
+PRESS_POINT = np.array([0.002, 0.02, 0.200])
+
+
+def hold_action(env) -> np.ndarray:
+    """The action that keeps both EE poses and both hands where they are now."""
+    d = env.unwrapped.data
+    a = np.zeros(62)
+    for k, s in enumerate(env.unwrapped._ee_sites):
+        a[9 * k : 9 * k + 3] = d.site_xpos[s]
+        a[9 * k + 3 : 9 * k + 9] = mat_to_rot6d(d.site_xmat[s])
+    a[18:] = d.qpos[env.unwrapped._q_hand]
+    return np.clip(a, env.action_space.low, env.action_space.high)
+
+
+def _rz(psi: float) -> np.ndarray:
+    c, s = np.cos(psi), np.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def press_hand_q() -> np.ndarray:
+    """(22,) right hand: index/middle nearly straight, ring/pinky curled, thumb tucked."""
+    q = np.zeros(22)
+    q[[8, 12]] = 0.3  # index, middle DIP
+    q[[13, 15, 19, 21]] = 1.2  # ring and pinky MCP_FE, PIP
+    q[18] = 0.2  # pinky CMC
+    q[[0, 2, 4]] = 0.3, 0.6, 0.8  # thumb out of the way
+    return q
+
+
+def cap_press_turn(
+    env, *, depth_m: float = 0.004, sweep_rad: float = 3.0, speed_rad_s: float = 2.0,
+    clearance_m: float = 0.015, cycles: int = 12,
+) -> Iterator[np.ndarray]:  # fmt: skip
+    """Actions (62,) that unscrew the cap by press-and-turn regrasp cycles.
+
+    Each cycle: press `depth_m` below the cap top, turn `sweep_rad` counter-clockwise
+    (unscrewing), lift by `clearance_m`, turn back, re-centre on the cap. Stops after
+    `cycles` or once the thread has run out. The left hand holds its start pose.
+    """
+    base = env.unwrapped
+    task, d = base.task, base.data
+    a = hold_action(env)
+    dt = base.dt
+    state = {"psi": 0.0, "top": d.xpos[task.cap] + [0.0, 0.0, 0.004]}
+
+    def ee(psi: float, h: float) -> np.ndarray:
+        return state["top"] + [0.0, 0.0, h] + _rz(psi) @ FINGERS_DOWN @ (np.asarray(EE_POS) - PRESS_POINT)
+
+    def move(n: int, psi: float, h: float) -> Iterator[np.ndarray]:
+        p0, q0, psi0 = a[9:12].copy(), a[40:62].copy(), state["psi"]
+        for i in range(1, n + 1):
+            f = i / n
+            ps = psi0 + (psi - psi0) * f
+            a[9:12] = p0 + (ee(ps, h) - p0) * f
+            a[12:18] = mat_to_rot6d(_rz(ps) @ FINGERS_DOWN)
+            a[40:62] = q0 + (press_hand_q() - q0) * f
+            yield a.copy()
+        state["psi"] = psi
+
+    n_turn = max(1, round(sweep_rad / (speed_rad_s * dt)))
+    yield from move(20, 0.0, 0.03)
+    yield from move(6, 0.0, -depth_m)
+    for _ in range(cycles):
+        yield from move(n_turn, sweep_rad, -depth_m)
+        if not task.threaded(d):
+            return
+        yield from move(4, sweep_rad, clearance_m)
+        state["top"] = d.xpos[task.cap] + [0.0, 0.0, 0.004]  # follow the rising cap
+        yield from move(n_turn // 2, 0.0, clearance_m)
+        yield from move(4, 0.0, -depth_m)
