@@ -20,40 +20,29 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from haco_bench.control import mat_to_rot6d  # noqa: E402
 from haco_bench.envs.base import HACoEnv  # noqa: E402
+from haco_bench.expert import bottle_wrap, cap_press_turn, hold_action  # noqa: E402
 
 STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
-def hold_action(env: HACoEnv) -> np.ndarray:
-    d, a = env.data, np.zeros(62)
-    for k, s in enumerate(env._ee_sites):
-        a[9 * k : 9 * k + 3] = d.site_xpos[s]
-        a[9 * k + 3 : 9 * k + 9] = mat_to_rot6d(d.site_xmat[s])
-    a[18:] = np.clip(d.qpos[env._q_hand], env.action_space.low[18:], env.action_space.high[18:])
-    return a
-
-
-def contact_actions(env: HACoEnv, n: int) -> list[np.ndarray]:
-    """Left palm pressed on the bottle wall with the fingers closing round it; right hand
-    pressing its fingers on the cap top: a two-hand contact phase (~20-40 contacts)."""
-    t, d = env.task, env.data
-    a = hold_action(env)
-    bottle, cap = d.xpos[t.bottle].copy(), d.xpos[t.cap].copy()
-    out = []
-    for k in range(n):
-        f = min(1.0, (k + 1) / (n // 2))
-        b = a.copy()
-        b[0:3] = a[0:3] + f * (bottle + [-0.03, 0.04, 0.0] - a[0:3])
-        b[9:12] = a[9:12] + f * (cap + [-0.09, -0.02, 0.045] - a[9:12])
-        q = np.zeros(44)
-        q[[5, 9, 13, 18]] = 0.9 * f  # left MCP flexion
-        q[[7, 11, 15, 20]] = 0.9 * f  # left PIP
-        q[22 + 5], q[22 + 9] = 0.3 * f, 0.3 * f  # right index/middle MCP
-        b[18:] = q
-        out.append(b)
-    return out
+def grasp_actions(env: HACoEnv, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Two-hand grasp of the bottle: the left hand wraps the wall (nominal close-through
+    pose), then the right fingertips press on the cap and turn it. Returns (approach
+    actions, untimed) and (n timed actions in the grasp)."""
+    approach = list(bottle_wrap(env, close=1.0))
+    for a in approach:
+        env.step(a)
+    timed = []
+    for a in cap_press_turn(env, cycles=50):
+        a = a.copy()
+        a[0:9], a[18:40] = approach[-1][0:9], approach[-1][18:40]
+        timed.append(a)
+        if len(timed) == n + 26:
+            break
+    for a in timed[:26]:  # reach the cap (untimed)
+        env.step(a)
+    return approach, timed[26:]
 
 
 def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> dict:
@@ -69,10 +58,7 @@ def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> 
             a[:18] = base[:18] + rng.normal(0, 0.02, 18)  # EE near the start pose
             acts.append(a)
     else:
-        acts = contact_actions(env, steps + 40)
-        for a in acts[:40]:  # get into contact first (not timed)
-            env.step(a)
-        acts = acts[40:]
+        _, acts = grasp_actions(env, steps)
     size = mujoco.mj_stateSize(env.model, STATE)
     states, ctrls, ncon = [], [], []
     t0 = time.perf_counter()
@@ -113,7 +99,7 @@ def main() -> None:
     args = p.parse_args()
     print(f"HACo/UnscrewCap-v0 step rate, {args.steps} control steps per row, {os.cpu_count()} CPUs")
     print(f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}")
-    for phase in ("random", "contact"):
+    for phase in ("random", "grasp"):
         for cams in ((), ("ego", "left_wrist", "right_wrist")):
             r = measure(cams, phase, args.steps)
             name = "none" if not cams else "3 x 128^2"

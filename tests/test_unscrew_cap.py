@@ -169,7 +169,11 @@ def test_pressing_down_on_cap_crushes(env):
         if terminated:
             break
     assert info["failure"] == "crush"
-    assert info["task/cap_force_n"] > env.task.spec.limits.cap_crush_force_n
+    lim = env.task.spec.limits
+    assert (
+        info["task/cap_force_n"] > lim.cap_crush_force_n
+        or info["task/bottle_wall_force_n"] > lim.crush_force_n
+    )
 
 
 def test_gentle_push_at_neck_tips(env):

@@ -25,7 +25,7 @@ def _ik_model() -> mujoco.MjModel:
 class ArmIK:
     """Turns EE pose targets (world frame) into arm joint targets, both arms at once."""
 
-    def __init__(self, *, dt: float, iterations: int = 2, solver: str = "daqp") -> None:
+    def __init__(self, *, dt: float, iterations: int = 1, solver: str = "daqp") -> None:
         self.model = _ik_model()
         self.dt = dt
         self.iterations = iterations
@@ -36,9 +36,21 @@ class ArmIK:
             for site in C.EE_SITES
         ]
         self.posture = mink.PostureTask(self.model, cost=1e-3)
+        moving = ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
+        links = {
+            side: [f"{side}_{b}_geom0" for b in moving] for side in C.SIDES
+        }  # fmt: skip
         self.limits = [
             mink.ConfigurationLimit(self.model),
             mink.VelocityLimit(self.model, {j: C.ARM_MAX_SPEED for j in C.ARM_JOINT_NAMES}),
+            # keep the arm links off the table and off each other (hands are not in the
+            # IK model; their contacts are the task's business)
+            mink.CollisionAvoidanceLimit(
+                self.model,
+                [(links["left"], ["table"]), (links["right"], ["table"]), (links["left"], links["right"])],
+                minimum_distance_from_collisions=0.02,
+                collision_detection_distance=0.08,
+            ),
         ]
         self._qadr = np.array([self.model.joint(j).qposadr[0] for j in C.ARM_JOINT_NAMES])
 

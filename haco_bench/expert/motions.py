@@ -43,8 +43,8 @@ def press_hand_q() -> np.ndarray:
     """(22,) right hand: index/middle nearly straight, ring/pinky curled, thumb tucked."""
     q = np.zeros(22)
     q[[8, 12]] = 0.3  # index, middle DIP
-    q[[13, 15, 19, 21]] = 1.2  # ring and pinky MCP_FE, PIP
-    q[18] = 0.2  # pinky CMC
+    q[[13, 15, 18, 20]] = 1.2  # ring and pinky MCP_FE, PIP
+    q[17] = 0.2  # pinky CMC
     q[[0, 2, 4]] = 0.3, 0.6, 0.8  # thumb out of the way
     return q
 
@@ -90,3 +90,44 @@ def cap_press_turn(
         state["top"] = d.xpos[task.cap] + [0.0, 0.0, 0.004]  # follow the rising cap
         yield from move(n_turn // 2, 0.0, clearance_m)
         yield from move(4, 0.0, -depth_m)
+
+
+# Left hand wrapping the bottle from +y: palm normal -y, fingers forward (+x), thumb up.
+WRAP_ROT = np.column_stack([(0, -1, 0), (0, 0, -1), (1, 0, 0)]).astype(float)
+# Bottle axis point in the left palm frame when the palm touches the wall: palm surface
+# (x = 9 mm) plus the wall radius, at the finger bases' span.
+WRAP_POINT = np.array([0.009, 0.0, 0.085])
+
+
+def wrap_hand_q(close: float) -> np.ndarray:
+    """(22,) left hand: fingers and thumb flexed by `close` in [0, 1] round a bottle."""
+    q = np.zeros(22)
+    for mcp, pip, dip in ((5, 7, 8), (9, 11, 12), (13, 15, 16), (18, 20, 21)):
+        q[mcp], q[pip], q[dip] = 1.0 * close, 1.0 * close, 0.6 * close
+    q[[0, 2, 4]] = 1.2 * close, 0.6 * close, 0.6 * close
+    return q
+
+
+def bottle_wrap(env, *, close: float = 1.0, height_m: float = 0.0, steps: int = 40) -> Iterator[np.ndarray]:
+    """Actions that bring the left palm onto the bottle wall and close the hand round it
+    (nominal: the closing pose goes through the wall). The right hand holds its pose."""
+    base = env.unwrapped
+    task, d = base.task, base.data
+    a = hold_action(env)
+    radius = base.model.geom_size[task.wall, 0]
+    centre = d.xpos[task.bottle] + [0.0, 0.0, height_m]
+    point = WRAP_POINT + [radius, 0.0, 0.0]
+    touch = centre + WRAP_ROT @ (np.asarray(EE_POS) - point)
+    approach = touch + [0.0, 0.05, 0.0]
+    p0, q0 = a[0:3].copy(), a[18:40].copy()
+    a[3:9] = mat_to_rot6d(WRAP_ROT)
+    half = steps // 2
+    for i in range(1, half + 1):
+        a[0:3] = p0 + (approach - p0) * i / half
+        yield a.copy()
+    for i in range(1, half + 1):
+        a[0:3] = approach + (touch - approach) * i / half
+        yield a.copy()
+    for i in range(1, half + 1):
+        a[18:40] = q0 + (wrap_hand_q(close) - q0) * i / half
+        yield a.copy()

@@ -95,8 +95,8 @@ ARM_HOME = (-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
 # same way on both arms, so the mirrored branch is not the same joint values). Found by
 # searching IK seeds for the largest clearance between the two arms' links.
 ARM_SEED = {
-    "left": (2.26, -2.18, -2.53, 1.56, 0.88, 0.0),
-    "right": (-1.26, -1.38, 1.82, -0.44, 1.88, 4.71),
+    "left": (2.26, -2.72, -2.36, 1.94, 0.88, 0.0),
+    "right": (-1.28, -1.21, 1.68, -2.04, -1.57, -1.28),
 }
 
 # Fingertip pads (soft elastomer capsules in each distal body; axis along local x).

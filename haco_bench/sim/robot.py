@@ -14,7 +14,12 @@ from haco_bench.sim.hand import add_hand, add_hand_actuators
 
 TABLE_Z = 0.75  # table top height, m
 # Arm bases on the near table edge, facing +x (the workspace); left arm on +y.
-BASE_POS = {"left": (-0.42, 0.28, TABLE_Z), "right": (-0.42, -0.28, TABLE_Z)}
+PEDESTAL_H = 0.15  # arms stand on pedestals so the wrists can work low without the
+# forearms touching the table (as in most bimanual rigs)
+BASE_POS = {
+    "left": (-0.42, 0.28, TABLE_Z + PEDESTAL_H),
+    "right": (-0.42, -0.28, TABLE_Z + PEDESTAL_H),
+}
 BASE_QUAT = {"left": (0.70710678, 0.0, 0.0, 0.70710678), "right": (0.70710678, 0.0, 0.0, 0.70710678)}
 # End-effector point in the flange (= palm) frame: 3.4 cm in front of the palm, where the
 # thumb pad meets the curled index pad in a pinch (found by least squares on the FK).
@@ -24,6 +29,12 @@ EE_POS = (0.034, 0.020, 0.095)
 def add_robot(spec: mujoco.MjSpec, with_hands: bool = True) -> None:
     """Add both arms (and hands), actuators, sensors and wrist cameras to `spec`."""
     for side in C.SIDES:
+        x, y, z = BASE_POS[side]
+        spec.worldbody.add_geom(
+            name=f"{side}_pedestal", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=(0.08, PEDESTAL_H / 2, 0), pos=(x, y, z - PEDESTAL_H / 2),
+            rgba=(0.3, 0.3, 0.32, 1), contype=0, conaffinity=0,
+        )  # fmt: skip
         flange = add_arm(spec.worldbody, side, BASE_POS[side], BASE_QUAT[side])
         flange.add_site(name=f"{side}_ee", pos=EE_POS, size=(0.005, 0, 0), rgba=(0, 1, 0, 0))
         flange.add_site(name=f"{side}_wrist_ft", size=(0.005, 0, 0), rgba=(0, 0, 1, 0))

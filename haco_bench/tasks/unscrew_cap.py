@@ -303,7 +303,7 @@ class UnscrewCap(Task):
         right = np.column_stack([(1, 0, 0), (0, -1, 0), (0, 0, -1)]).astype(float)
         return [
             (np.array([0.05, 0.30, TABLE_Z + 0.20]), left),
-            (np.array([0.15, 0.0, TABLE_Z + 0.28]), right),
+            (np.array([0.15, 0.0, TABLE_Z + 0.34]), right),
         ]
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
