@@ -1,7 +1,9 @@
-"""`haco-bench demo`: build UnscrewCap, render the three views, run a short episode.
+"""`haco-bench demo`: UnscrewCap with the scripted press-and-turn primitive.
 
-Until the bundled HACo policy exists (a later issue) the demo runs the hold-pose policy
-of the dm_env adapter: it shows the scene, the sensing and the step loop, not a skill.
+Until the bundled HACo policy exists (a later issue) the demo drives the right hand with
+`haco_bench.expert.cap_press_turn` (force-blind regrasp cycles that turn the cap by
+fingertip friction) and writes the three-view mosaic, an animated GIF of the episode, and
+a JSON summary with the fingertip forces and thread state.
 """
 
 from __future__ import annotations
@@ -14,39 +16,50 @@ import imageio.v3 as iio
 import numpy as np
 
 
-def run_demo(out: str = "demo_out", steps: int = 40, seed: int = 0) -> int:
+def run_demo(out: str = "demo_out", seed: int = 1, frame_every: int = 4) -> int:
     import gymnasium as gym
+    from tqdm import tqdm
 
     import haco_bench
-    from haco_bench.dm_env_adapter import hold_pose_action
+    from haco_bench.expert import cap_press_turn
 
     gym.register_envs(haco_bench)
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
     env = gym.make("HACo/UnscrewCap-v0", render_mode="rgb_array")
     obs, info = env.reset(seed=seed)
-    print(f"task: HACo/UnscrewCap-v0 — {info['instruction']}")
+    print(f"HACo/UnscrewCap-v0 (seed {seed}): {info['instruction']}")
     frames = [env.render()]
     iio.imwrite(out_dir / "scene.png", frames[0])
-    low, high = env.action_space.low, env.action_space.high
-    action = np.clip(hold_pose_action(obs["state"]), low, high)
+    forces, steps = [], 0
     t0 = time.perf_counter()
-    for _ in range(steps):
+    for action in tqdm(cap_press_turn(env), desc="press-and-turn", unit="step"):
         obs, reward, terminated, truncated, info = env.step(action)
-        frames.append(env.render())
+        steps += 1
+        forces.append(info["fingertip_force"])
+        if steps % frame_every == 0:
+            frames.append(env.render())
         if terminated or truncated:
             break
     wall = time.perf_counter() - t0
-    iio.imwrite(out_dir / "episode.gif", np.stack(frames[::2]), duration=100, loop=0)
+    frames.append(env.render())
+    iio.imwrite(out_dir / "episode.gif", np.stack(frames), duration=1000 * frame_every / 20, loop=0)
+    forces = np.array(forces)
+    active = forces[forces.max(axis=1) > 0.05]
     summary = {
-        "steps": len(frames) - 1,
+        "task": "HACo/UnscrewCap-v0",
+        "seed": seed,
+        "steps": steps,
+        "sim_s": round(steps * env.unwrapped.dt, 2),
         "wall_s": round(wall, 2),
-        "success": info["success"],
+        "cap_turns": round(info["task/cap_turns"], 3),
+        "thread_released": bool(info["task/released"]),
         "failure": info["failure"],
-        "progress": info["progress"],
-        "peak_fingertip_force_n": float(np.max(info["fingertip_force"])),
+        "mean_active_fingertip_force_n": round(float(active[active > 0.05].mean()), 2) if active.size else 0.0,
+        "peak_fingertip_force_n": round(float(forces.max()), 2),
+        "note": "scripted turning primitive only; lifting the cap off is the expert plan (issue 3)",
     }
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))
     print(f"wrote {out_dir}/scene.png, {out_dir}/episode.gif, {out_dir}/summary.json")
     env.close()

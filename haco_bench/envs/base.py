@@ -144,6 +144,7 @@ class HACoEnv(gym.Env):
         self._rot_targets = [np.eye(3), np.eye(3)]
         self._hold = 0
         self._progress = 0.0
+        self._was_reset = False
 
     # ----------------------------------------------------------------------------- reset
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -159,6 +160,7 @@ class HACoEnv(gym.Env):
         self.ik.reset(self._arm_q0)
         self._rot_targets = [d.site_xmat[s].reshape(3, 3).copy() for s in self._ee_sites]
         self.haptics.reset(d, self.np_random, self.sensor_dropout)
+        self._was_reset = True
         self._hold = 0
         status = self.task.evaluate(m, d)
         self._progress = status.progress
@@ -166,6 +168,8 @@ class HACoEnv(gym.Env):
 
     # ------------------------------------------------------------------------------ step
     def step(self, action):
+        if not self._was_reset:
+            raise RuntimeError("HACoEnv.step() called before reset(); call env.reset(seed=...) first")
         a = validate_action(action)  # raises before anything changes
         a, n_clipped = clip_action(a, self.action_space.low, self.action_space.high)
         targets, degenerate = [], 0

@@ -14,8 +14,8 @@ from haco_bench.sim.robot import TABLE_Z, _xyaxes_quat, add_robot
 TABLE_HALF = (0.45, 0.6, 0.025)
 TABLE_CENTER = (0.2, 0.0, TABLE_Z - TABLE_HALF[2])
 # Ego (head) camera between the arms, above and behind them, looking at the workspace.
-EGO_POS = (-0.45, 0.0, 1.6)
-EGO_TARGET = (0.25, 0.0, TABLE_Z)
+EGO_POS = (-0.35, 0.05, 1.45)
+EGO_TARGET = (0.18, 0.05, TABLE_Z + 0.07)
 
 
 def new_spec(*, with_hands: bool = True, integrator: str = "implicitfast") -> mujoco.MjSpec:
@@ -54,11 +54,15 @@ def new_spec(*, with_hands: bool = True, integrator: str = "implicitfast") -> mu
         rgba=(0.62, 0.5, 0.38, 1), contype=C.CONTYPE["object"],
         conaffinity=C.CONAFFINITY["object"], friction=(0.8, 0.005, 0.0001),
     )  # fmt: skip
+    world.add_geom(
+        name="back_wall", type=mujoco.mjtGeom.mjGEOM_BOX, size=(0.02, 2.0, 1.0),
+        pos=(1.2, 0.0, 1.0), rgba=(0.72, 0.74, 0.76, 1), contype=0, conaffinity=0,
+    )  # fmt: skip  # visual only: a background for the wrist cameras
     fwd = np.subtract(EGO_TARGET, EGO_POS)
     fwd /= np.linalg.norm(fwd)
     right = np.cross(fwd, (0, 0, 1.0))
     world.add_camera(
-        name="ego", pos=EGO_POS, fovy=58.0, quat=_xyaxes_quat(right, np.cross(right, fwd))
+        name="ego", pos=EGO_POS, fovy=52.0, quat=_xyaxes_quat(right, np.cross(right, fwd))
     )
     add_robot(spec, with_hands=with_hands)
     return spec
