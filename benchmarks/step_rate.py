@@ -87,6 +87,13 @@ def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> 
     }
 
 
+def measure_median(cameras: tuple[str, ...], phase: str, steps: int, repeats: int) -> dict:
+    """Median over `repeats` runs (different seeds) of each figure: the env and raw runs
+    alternate, so a busy machine slows both."""
+    runs = [measure(cameras, phase, steps, seed) for seed in range(repeats)]
+    return {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+
+
 def _worker(args):
     cameras, steps, seed = args
     return measure(cameras, "random", steps, seed)["env_steps_per_s"]
@@ -95,13 +102,17 @@ def _worker(args):
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--repeats", type=int, default=3, help="runs per row (median reported)")
     p.add_argument("--no-workers", action="store_true", help="skip the 1-vs-2 process check")
     args = p.parse_args()
-    print(f"HACo/UnscrewCap-v0 step rate, {args.steps} control steps per row, {os.cpu_count()} CPUs")
+    print(
+        f"HACo/UnscrewCap-v0 step rate, {args.steps} control steps per run, median of "
+        f"{args.repeats} runs, {os.cpu_count()} CPUs, mujoco {mujoco.__version__}"
+    )
     print(f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}")
     for phase in ("random", "grasp"):
         for cams in ((), ("ego", "left_wrist", "right_wrist")):
-            r = measure(cams, phase, args.steps)
+            r = measure_median(cams, phase, args.steps, args.repeats)
             name = "none" if not cams else "3 x 128^2"
             print(
                 f"{phase:8s} {name:22s} {r['env_steps_per_s']:9.1f} {r['raw_steps_per_s']:9.1f} "

@@ -27,9 +27,10 @@ def _resolve_task(task: str) -> str:
 
 
 def _view(args: argparse.Namespace) -> int:
+    name = _resolve_task(args.task)  # an unknown task is a one-line error, not a traceback
     from haco_bench.dm_env_adapter import launch_viewer
 
-    launch_viewer(_resolve_task(args.task))
+    launch_viewer(name)
     return 0
 
 

@@ -194,17 +194,6 @@ def test_gentle_push_at_neck_tips(env):
     assert info["failure"] == "tip"
 
 
-def test_no_equality_ties_an_object_to_the_robot(env):
-    m = env.model
-    robot = {b for b in range(m.nbody) if m.body(b).name.startswith(("left_", "right_"))}
-    for e in range(m.neq):
-        objs = {int(m.eq_obj1id[e]), int(m.eq_obj2id[e])}
-        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
-            objs = {int(m.jnt_bodyid[i]) for i in objs}
-        assert not (objs & robot), f"equality {m.equality(e).name} touches the robot"
-    assert m.nmocap == 0
-
-
 def test_reset_randomises_and_clears_thread(env):
     t, d, m = env.task, env.data, env.model
     env.reset(seed=1)

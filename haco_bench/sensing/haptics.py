@@ -9,6 +9,8 @@ pad contacts only (DESIGN §11: ≈0.75 ms instead of ≈2.1 ms for a Python loo
 
 from __future__ import annotations
 
+import functools
+
 import mujoco
 import numpy as np
 
@@ -37,21 +39,25 @@ def fingertip_wrench(
     pad_site_ids: np.ndarray,
 ) -> np.ndarray:
     """(n_pads, 6) force N + torque N·m that each pad exerts, in its pad frame."""
-    n_pads = len(pad_site_ids)
-    out = np.zeros((n_pads, 6))
+    out = np.zeros((len(pad_site_ids), 6))
     ids, pad, sign = pad_contacts(data, pad_of_geom)
-    f6 = np.zeros(6)
-    for cid, k, s in zip(ids, pad, sign):
-        mujoco.mj_contactForce(model, data, int(cid), f6)
-        frame = data.contact.frame[cid].reshape(3, 3)  # rows: normal (geom1->geom2), t1, t2
-        # Contact-frame force acts on geom2; the pad pushes the other geom: + if pad is geom1.
-        force_w = s * (frame.T @ f6[:3])
-        torque_w = s * (frame.T @ f6[3:])
-        site = pad_site_ids[k]
-        rot = data.site_xmat[site].reshape(3, 3)
-        arm = data.contact.pos[cid] - data.site_xpos[site]
-        out[k, :3] += rot.T @ force_w
-        out[k, 3:] += rot.T @ (torque_w + np.cross(arm, force_w))
+    if ids.size == 0:
+        return out
+    f6 = np.zeros((ids.size, 6))
+    for row, cid in enumerate(ids):
+        mujoco.mj_contactForce(model, data, int(cid), f6[row])
+    frame = data.contact.frame[ids].reshape(-1, 3, 3)  # rows: normal (geom1->geom2), t1, t2
+    # Contact-frame force acts on geom2; the pad pushes the other geom: + if pad is geom1.
+    force_w = sign[:, None] * np.einsum("kji,kj->ki", frame, f6[:, :3])
+    torque_w = sign[:, None] * np.einsum("kji,kj->ki", frame, f6[:, 3:])
+    sites = pad_site_ids[pad]
+    rot = data.site_xmat[sites].reshape(-1, 3, 3)
+    arm = data.contact.pos[ids] - data.site_xpos[sites]
+    torque_w += np.cross(arm, force_w)
+    local = np.concatenate(
+        [np.einsum("kji,kj->ki", rot, force_w), np.einsum("kji,kj->ki", rot, torque_w)], axis=1
+    )
+    np.add.at(out, pad, local)
     return out
 
 
@@ -71,16 +77,16 @@ def deformation_map(
     Each contact of depth δ is splatted as a Hertz-like patch of radius a = sqrt(r_pad δ)
     (at least one cell), height δ at its centre; overlapping patches take the maximum.
     """  # fmt: skip
-    grid = np.zeros((len(u), len(v)))
+    points_m, depths_m = np.asarray(points_m, float).reshape(-1, 2), np.asarray(depths_m, float)
+    keep = depths_m > 0
+    if not np.any(keep):
+        return np.zeros((len(u), len(v)))
+    pts, depth = points_m[keep], depths_m[keep]
     cell = max(u[1] - u[0], v[1] - v[0]) if len(u) > 1 else 1e-3
-    for (x, y), depth in zip(points_m, depths_m):
-        if depth <= 0:
-            continue
-        a = max(np.sqrt(pad_radius_m * depth), cell)
-        rho2 = (u[:, None] - x) ** 2 + (v[None, :] - y) ** 2
-        patch = depth * np.clip(1.0 - rho2 / a**2, 0.0, None)
-        np.maximum(grid, patch, out=grid)
-    return grid * 1e3
+    a2 = np.maximum(pad_radius_m * depth, cell**2)  # (k,) patch radius squared
+    rho2 = (u[None, :, None] - pts[:, 0, None, None]) ** 2 + (v[None, None, :] - pts[:, 1, None, None]) ** 2
+    patch = depth[:, None, None] * np.clip(1.0 - rho2 / a2[:, None, None], 0.0, None)
+    return patch.max(axis=0) * 1e3
 
 
 def deformation_maps(
@@ -88,17 +94,27 @@ def deformation_maps(
     pad_half_length_m: np.ndarray, pad_radius_m: np.ndarray, res: int,
 ) -> np.ndarray:
     """(n_pads, R, R) indentation maps (mm) of every pad from the current contacts."""
-    n_pads = len(pad_site_ids)
-    maps = np.zeros((n_pads, res, res))
+    maps = np.zeros((len(pad_site_ids), res, res))
     ids, pad, _ = pad_contacts(data, pad_of_geom)
-    for k in np.unique(pad):
-        sel = ids[pad == k]
-        depth = -data.contact.dist[sel]
-        if not np.any(depth > 0):
-            continue
-        site = pad_site_ids[k]
-        rot = data.site_xmat[site].reshape(3, 3)
-        local = (data.contact.pos[sel] - data.site_xpos[site]) @ rot  # (k, 3) in pad frame
-        u, v = pad_grid(pad_half_length_m[k], pad_radius_m[k], res)
-        maps[k] = deformation_map(local[:, :2], depth, pad_radius_m[k], u, v)
-    return maps
+    depth = -data.contact.dist[ids]
+    keep = depth > 0
+    if not np.any(keep):
+        return maps
+    ids, pad, depth = ids[keep], pad[keep], depth[keep]
+    sites = pad_site_ids[pad]
+    rot = data.site_xmat[sites].reshape(-1, 3, 3)
+    local = np.einsum("kji,kj->ki", rot, data.contact.pos[ids] - data.site_xpos[sites])
+    grids = [_grid(float(pad_half_length_m[k]), float(pad_radius_m[k]), res) for k in pad]
+    u = np.stack([g[0] for g in grids])  # (k, R)
+    v = np.stack([g[1] for g in grids])
+    cell = np.maximum(u[:, 1] - u[:, 0], v[:, 1] - v[:, 0])
+    a2 = np.maximum(pad_radius_m[pad] * depth, cell**2)
+    rho2 = (u[:, :, None] - local[:, 0, None, None]) ** 2 + (v[:, None, :] - local[:, 1, None, None]) ** 2
+    patch = depth[:, None, None] * np.clip(1.0 - rho2 / a2[:, None, None], 0.0, None)
+    np.maximum.at(maps, pad, patch)
+    return maps * 1e3
+
+
+@functools.lru_cache(maxsize=64)
+def _grid(half_length_m: float, half_width_m: float, res: int) -> tuple[np.ndarray, np.ndarray]:
+    return pad_grid(half_length_m, half_width_m, res)

@@ -235,11 +235,12 @@ class UnscrewCap(Task):
         """Upward pull N carried by the thread equality (0 once released)."""
         if not self.threaded(data):
             return 0.0
-        rows = np.flatnonzero(
-            (data.efc_type[: data.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY)
-            & (data.efc_id[: data.nefc] == self.eq_thread)
-        )
-        return float(max(0.0, -data.efc_force[rows].sum())) if rows.size else 0.0
+        # MuJoCo lays out equality rows first, in equality order: the thread (equality 0,
+        # one row) is row 0 whenever it is active.
+        if data.nefc and data.efc_type[0] == mujoco.mjtConstraint.mjCNSTR_EQUALITY:
+            if data.efc_id[0] == self.eq_thread:
+                return float(max(0.0, -data.efc_force[0]))
+        return 0.0
 
     def contact_loads(self, model, data) -> tuple[float, float]:
         """Total normal force N of robot geoms on (bottle, cap)."""

@@ -1,0 +1,271 @@
+"""Low-level control: rot6d, differential IK against kinematics, action validation/clipping."""
+
+from __future__ import annotations
+
+import re
+
+import mink
+import mujoco
+import numpy as np
+import pytest
+
+from haco_bench.control import ArmIK, action_bounds, mat_to_rot6d, rot6d_to_mat
+from haco_bench.control.actions import ACTION_DIM, SLICES
+from haco_bench.envs.base import HACoEnv
+from haco_bench.sim import constants as C
+
+DT = 0.05
+
+
+def _random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
+    quats = rng.normal(size=(n, 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    mats = np.zeros((n, 9))
+    for q, m in zip(quats, mats):
+        mujoco.mju_quat2Mat(m, q)
+    return mats.reshape(n, 3, 3)
+
+
+# ---------------------------------------------------------------------------- rot6d
+def test_rot6d_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    for rot in _random_rotations(rng, 200):
+        r6 = mat_to_rot6d(rot)
+        assert r6.shape == (6,)
+        np.testing.assert_allclose(rot6d_to_mat(r6), rot, atol=1e-12)
+
+
+def test_rot6d_gram_schmidt_of_unnormalised_input() -> None:
+    """Scaled, skewed columns map to the rotation whose x is column 0 and whose y lies in
+    the plane of the two columns."""
+    rng = np.random.default_rng(1)
+    for rot in _random_rotations(rng, 50):
+        a = 3.7 * rot[:, 0]
+        b = 0.2 * rot[:, 1] + 5.0 * rot[:, 0]
+        out = rot6d_to_mat(np.r_[a, b])
+        np.testing.assert_allclose(out, rot, atol=1e-10)
+        np.testing.assert_allclose(out.T @ out, np.eye(3), atol=1e-12)
+        assert np.linalg.det(out) == pytest.approx(1.0, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    "r6",
+    [np.zeros(6), np.r_[0, 0, 0, 0, 1, 0], np.r_[1, 0, 0, 0, 0, 0], np.r_[1, 2, 3, 2, 4, 6],
+     np.r_[1, 0, 0, 1e-9, 0, 0], np.r_[1e-9, 0, 0, 0, 1, 0]],
+)  # fmt: skip
+def test_rot6d_degenerate_returns_none(r6: np.ndarray) -> None:
+    assert rot6d_to_mat(r6) is None
+
+
+# ------------------------------------------------------------------------------- IK
+def _pose_error(ik: ArmIK, targets) -> list[tuple[float, float]]:
+    """(position error mm, rotation error deg) of each EE site against its target."""
+    out = []
+    for pose, (pos, rot) in zip(ik.ee_poses(), targets):
+        err_rot = (pose.rotation().inverse() @ mink.SO3.from_matrix(rot)).log()
+        out.append((np.linalg.norm(pose.translation() - pos) * 1e3, np.degrees(np.linalg.norm(err_rot))))
+    return out
+
+
+def _rot_about(axis, angle: float) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(q, np.asarray(axis, float) / np.linalg.norm(axis), angle)
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, q)
+    return m.reshape(3, 3)
+
+
+def test_ik_tracks_reachable_target_within_limits() -> None:
+    ik = ArmIK(dt=DT)
+    ik.reset(np.array(C.ARM_HOME * 2))
+    start = ik.ee_poses()
+    offsets = ([0.08, -0.06, -0.12], [0.10, 0.08, -0.05])
+    targets = [
+        (p.translation() + dp, p.rotation().as_matrix() @ _rot_about(ax, 0.4))
+        for p, dp, ax in zip(start, offsets, ([0, 0, 1], [1, 1, 0]))
+    ]
+    lo, hi = ik.model.jnt_range[:, 0], ik.model.jnt_range[:, 1]
+    q_prev = ik.configuration.q.copy()
+    steps = []
+    for _ in range(40):
+        q_arm = ik.solve(targets)
+        q = ik.configuration.q
+        np.testing.assert_array_equal(q_arm, q[ik._qadr])
+        steps.append(np.abs(q - q_prev).max())
+        q_prev = q.copy()
+        assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
+    steps = np.array(steps)
+    assert steps.max() <= C.ARM_MAX_SPEED * DT + 1e-9  # velocity limit, per control step
+    assert steps.max() > 0.9 * C.ARM_MAX_SPEED * DT  # ... and it was the binding constraint
+    for pos_mm, rot_deg in _pose_error(ik, targets):
+        assert pos_mm < 2.0 and rot_deg < 1.0
+
+
+def test_ik_respects_joint_limit_when_target_lies_beyond() -> None:
+    """A target whose only nearby solution has the elbow past its range: the elbow stops at
+    the limit instead of going through it."""
+    ik = ArmIK(dt=DT)
+    model = ik.model
+    elbow = model.joint("left_elbow")
+    limit = model.jnt_range[elbow.id, 1]
+    q_far = model.qpos0.copy()
+    q_far[ik._qadr] = C.ARM_HOME * 2
+    q_far[elbow.qposadr[0]] = limit + 0.25
+    data = mujoco.MjData(model)
+    data.qpos[:] = q_far
+    mujoco.mj_kinematics(model, data)
+    targets = []
+    for s in C.EE_SITES:
+        sid = model.site(s).id
+        targets.append((data.site_xpos[sid].copy(), data.site_xmat[sid].reshape(3, 3).copy()))
+    q0 = q_far[ik._qadr].copy()
+    q0[C.ARM_JOINT_NAMES.index("left_elbow")] = limit - 0.2
+    ik.reset(q0)
+    for _ in range(40):
+        q = ik.solve(targets)
+        assert q[C.ARM_JOINT_NAMES.index("left_elbow")] <= limit + 1e-9
+    assert q[C.ARM_JOINT_NAMES.index("left_elbow")] > limit - 0.02  # pressed against it
+
+
+def test_ee_site_jacobian_matches_finite_differences() -> None:
+    """mink's body Jacobian of each EE site vs. log(T(q)^-1 T(q + h e_i)) / h (central)."""
+    ik = ArmIK(dt=DT)
+    rng = np.random.default_rng(3)
+    q = np.array(C.ARM_HOME * 2) + rng.uniform(-0.4, 0.4, 12)
+    ik.reset(q)
+    cfg = ik.configuration
+    q0 = cfg.q.copy()
+    h = 1e-6
+    for site in C.EE_SITES:
+        cfg.update(q0)
+        jac = cfg.get_frame_jacobian(site, "site")  # (6, nv): linear, angular; site frame
+        t0 = cfg.get_transform_frame_to_world(site, "site")
+        fd = np.zeros_like(jac)
+        for i in range(model_nv := ik.model.nv):
+            e = np.zeros(model_nv)
+            e[i] = h
+            cfg.update(q0 + e)
+            tp = cfg.get_transform_frame_to_world(site, "site")
+            cfg.update(q0 - e)
+            tm = cfg.get_transform_frame_to_world(site, "site")
+            fd[:, i] = ((t0.inverse() @ tp).log() - (t0.inverse() @ tm).log()) / (2 * h)
+        np.testing.assert_allclose(jac, fd, atol=1e-6)
+        # Each arm's site depends on its own six joints only.
+        other = slice(6, 12) if site.startswith("left") else slice(0, 6)
+        np.testing.assert_array_equal(jac[:, other], 0.0)
+    cfg.update(q0)
+
+
+def test_ik_model_kinematics_match_full_robot() -> None:
+    """The arm-only IK model puts the EE sites where the full robot (with hands) has them."""
+    env = HACoEnv(cameras=())
+    ik = ArmIK(dt=DT)
+    rng = np.random.default_rng(4)
+    m_full, d_full = env.model, mujoco.MjData(env.model)
+    d_ik = mujoco.MjData(ik.model)
+    full_adr = np.array([m_full.joint(j).qposadr[0] for j in C.ARM_JOINT_NAMES])
+    for _ in range(5):
+        q = np.array(C.ARM_HOME * 2) + rng.uniform(-1.0, 1.0, 12)
+        d_full.qpos[full_adr] = q
+        d_ik.qpos[ik._qadr] = q
+        mujoco.mj_kinematics(m_full, d_full)
+        mujoco.mj_kinematics(ik.model, d_ik)
+        for s in C.EE_SITES:
+            np.testing.assert_allclose(d_ik.site_xpos[ik.model.site(s).id], d_full.site_xpos[m_full.site(s).id], atol=1e-12)
+            np.testing.assert_allclose(d_ik.site_xmat[ik.model.site(s).id], d_full.site_xmat[m_full.site(s).id], atol=1e-12)
+    env.close()
+
+
+# ------------------------------------------------------------------ action handling
+@pytest.fixture(scope="module")
+def env():
+    e = HACoEnv(cameras=())
+    yield e
+    e.close()
+
+
+def _hold_action(obs: dict) -> np.ndarray:
+    """In-range action that holds the current EE poses and opens both hands."""
+    state = obs["state"]
+    a = np.zeros(ACTION_DIM, dtype=np.float32)
+    a[SLICES["left_ee_pos"]], a[SLICES["left_ee_rot6d"]] = state[112:115], state[115:121]
+    a[SLICES["right_ee_pos"]], a[SLICES["right_ee_rot6d"]] = state[121:124], state[124:130]
+    low, high = action_bounds()
+    assert np.all(a >= low) and np.all(a <= high)
+    return a
+
+
+def _snapshot(env: HACoEnv) -> tuple[np.ndarray, ...]:
+    m, d = env.model, env.data
+    size = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state = np.empty(size)
+    mujoco.mj_getState(m, d, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return (
+        state, d.ctrl.copy(), env.ik.configuration.q.copy(), *[r.copy() for r in env._rot_targets],
+        env.haptics.wrench_hist.array(), env.haptics.torque_hist.array(), d.qacc_warmstart.copy(),
+    )  # fmt: skip
+
+
+def _assert_untouched(before, after) -> None:
+    for x, y in zip(before, after, strict=True):
+        assert x.tobytes() == y.tobytes()  # bitwise
+
+
+@pytest.mark.parametrize("shape", [(61,), (63,), (2, 62), (62, 1), (), (0,)])
+def test_wrong_shape_raises_and_leaves_state(env: HACoEnv, shape: tuple[int, ...]) -> None:
+    obs, _ = env.reset(seed=0)
+    env.step(_hold_action(obs))  # not a fresh state: contacts, warmstart, histories
+    before = _snapshot(env)
+    with pytest.raises(ValueError, match=re.escape(f"action has shape {shape}, expected ({ACTION_DIM},)")):
+        env.step(np.zeros(shape, dtype=np.float32))
+    _assert_untouched(before, _snapshot(env))
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [{3: np.nan}, {0: np.inf, 61: -np.inf}, {17: np.nan, 18: np.inf, 40: np.nan, 61: np.nan}],
+)
+def test_non_finite_raises_naming_indices_and_leaves_state(env: HACoEnv, bad: dict) -> None:
+    obs, _ = env.reset(seed=1)
+    a = _hold_action(obs)
+    env.step(a)
+    before = _snapshot(env)
+    for i, x in bad.items():
+        a[i] = x
+    msg = f"action has non-finite values (NaN/inf) at indices {sorted(bad)}; state unchanged"
+    with pytest.raises(ValueError, match=re.escape(msg)):
+        env.step(a)
+    _assert_untouched(before, _snapshot(env))
+
+
+def test_non_numeric_action_raises(env: HACoEnv) -> None:
+    env.reset(seed=0)
+    before = _snapshot(env)
+    for junk in (["a"] * ACTION_DIM, {"x": 1}, [None] * ACTION_DIM):
+        with pytest.raises(ValueError):
+            env.step(junk)
+    _assert_untouched(before, _snapshot(env))
+
+
+@pytest.mark.parametrize("k", [0, 1, 7, ACTION_DIM])
+def test_out_of_range_entries_clipped_and_counted(k: int) -> None:
+    """k entries outside the box count k, and the step equals one with the clipped action."""
+    rng = np.random.default_rng(k)
+    low, high = action_bounds()
+    env_a, env_b = HACoEnv(cameras=()), HACoEnv(cameras=())
+    obs, _ = env_a.reset(seed=5)
+    env_b.reset(seed=5)
+    a = _hold_action(obs)
+    a[SLICES["left_hand_q"]] = rng.uniform(low[18:40], high[18:40])
+    bad = rng.choice(ACTION_DIM, size=k, replace=False)
+    up = rng.random(k) < 0.5
+    a[bad] = np.where(up, high[bad] + rng.uniform(1e-3, 10, k), low[bad] - rng.uniform(1e-3, 10, k))
+    _, _, _, _, info_a = env_a.step(a)
+    assert info_a["action_clipped"] == k
+    obs_b, _, _, _, info_b = env_b.step(np.clip(a, low, high))
+    assert info_b["action_clipped"] == 0
+    obs_a = env_a._observation()
+    for key in obs_a:
+        assert obs_a[key].tobytes() == obs_b[key].tobytes(), key
+    env_a.close()
+    env_b.close()
