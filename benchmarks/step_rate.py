@@ -73,7 +73,7 @@ def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> 
     # raw physics from the same states, same model, same controls
     m, d = env.model, mujoco.MjData(env.model)
     t0 = time.perf_counter()
-    for s, c in zip(states, ctrls):
+    for s, c in zip(states, ctrls, strict=False):
         mujoco.mj_setState(m, d, s, STATE)
         d.ctrl[:] = c
         mujoco.mj_step(m, d, env.n_substeps)
@@ -100,7 +100,9 @@ def _worker(args):
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--repeats", type=int, default=3, help="runs per row (median reported)")
     p.add_argument("--no-workers", action="store_true", help="skip the 1-vs-2 process check")
@@ -109,7 +111,9 @@ def main() -> None:
         f"HACo/UnscrewCap-v0 step rate, {args.steps} control steps per run, median of "
         f"{args.repeats} runs, {os.cpu_count()} CPUs, mujoco {mujoco.__version__}"
     )
-    print(f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}")
+    print(
+        f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}"
+    )
     for phase in ("random", "grasp"):
         for cams in ((), ("ego", "left_wrist", "right_wrist")):
             r = measure_median(cams, phase, args.steps, args.repeats)
@@ -127,7 +131,9 @@ def main() -> None:
             t0 = time.perf_counter()
             pool.map(_worker, [((), args.steps, 0), ((), args.steps, 1)])
             two = time.perf_counter() - t0
-        print(f"2 worker processes: {2 * one / two:.2f} x the throughput of one (same work per process)")
+        print(
+            f"2 worker processes: {2 * one / two:.2f} x the throughput of one (same work per process)"
+        )
 
 
 if __name__ == "__main__":

@@ -55,7 +55,9 @@ def run_demo(out: str = "demo_out", seed: int = 1, frame_every: int = 4) -> int:
         "cap_turns": round(info["task/cap_turns"], 3),
         "thread_released": bool(info["task/released"]),
         "failure": info["failure"],
-        "mean_active_fingertip_force_n": round(float(active[active > 0.05].mean()), 2) if active.size else 0.0,
+        "mean_active_fingertip_force_n": round(float(active[active > 0.05].mean()), 2)
+        if active.size
+        else 0.0,
         "peak_fingertip_force_n": round(float(forces.max()), 2),
         "note": "scripted turning primitive only; lifting the cap off is the expert plan (issue 3)",
     }

@@ -292,7 +292,10 @@ def launch_viewer(task_name: str, *, seed: int | None = None, **env_kwargs: Any)
     env_kwargs.setdefault("cameras", ())  # the viewer renders its own view
     adapter = DmEnvAdapter(task_name, seed=seed, **env_kwargs)
     try:
-        viewer.launch(adapter, policy=HoldStartPosePolicy(adapter.action_spec()),
-                      title=f"HACo-Bench: {task_name}")
+        viewer.launch(
+            adapter,
+            policy=HoldStartPosePolicy(adapter.action_spec()),
+            title=f"HACo-Bench: {task_name}",
+        )
     finally:
         adapter.close()

@@ -21,7 +21,7 @@ def _random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
     quats = rng.normal(size=(n, 4))
     quats /= np.linalg.norm(quats, axis=1, keepdims=True)
     mats = np.zeros((n, 9))
-    for q, m in zip(quats, mats):
+    for q, m in zip(quats, mats, strict=False):
         mujoco.mju_quat2Mat(m, q)
     return mats.reshape(n, 3, 3)
 
@@ -61,9 +61,11 @@ def test_rot6d_degenerate_returns_none(r6: np.ndarray) -> None:
 def _pose_error(ik: ArmIK, targets) -> list[tuple[float, float]]:
     """(position error mm, rotation error deg) of each EE site against its target."""
     out = []
-    for pose, (pos, rot) in zip(ik.ee_poses(), targets):
+    for pose, (pos, rot) in zip(ik.ee_poses(), targets, strict=False):
         err_rot = (pose.rotation().inverse() @ mink.SO3.from_matrix(rot)).log()
-        out.append((np.linalg.norm(pose.translation() - pos) * 1e3, np.degrees(np.linalg.norm(err_rot))))
+        out.append(
+            (np.linalg.norm(pose.translation() - pos) * 1e3, np.degrees(np.linalg.norm(err_rot)))
+        )
     return out
 
 
@@ -82,7 +84,7 @@ def test_ik_tracks_reachable_target_within_limits() -> None:
     offsets = ([0.08, -0.06, -0.12], [0.10, 0.08, -0.05])
     targets = [
         (p.translation() + dp, p.rotation().as_matrix() @ _rot_about(ax, 0.4))
-        for p, dp, ax in zip(start, offsets, ([0, 0, 1], [1, 1, 0]))
+        for p, dp, ax in zip(start, offsets, ([0, 0, 1], [1, 1, 0]), strict=False)
     ]
     lo, hi = ik.model.jnt_range[:, 0], ik.model.jnt_range[:, 1]
     q_prev = ik.configuration.q.copy()
@@ -171,8 +173,12 @@ def test_ik_model_kinematics_match_full_robot() -> None:
         mujoco.mj_kinematics(m_full, d_full)
         mujoco.mj_kinematics(ik.model, d_ik)
         for s in C.EE_SITES:
-            np.testing.assert_allclose(d_ik.site_xpos[ik.model.site(s).id], d_full.site_xpos[m_full.site(s).id], atol=1e-12)
-            np.testing.assert_allclose(d_ik.site_xmat[ik.model.site(s).id], d_full.site_xmat[m_full.site(s).id], atol=1e-12)
+            np.testing.assert_allclose(
+                d_ik.site_xpos[ik.model.site(s).id], d_full.site_xpos[m_full.site(s).id], atol=1e-12
+            )
+            np.testing.assert_allclose(
+                d_ik.site_xmat[ik.model.site(s).id], d_full.site_xmat[m_full.site(s).id], atol=1e-12
+            )
     env.close()
 
 
@@ -216,7 +222,9 @@ def test_wrong_shape_raises_and_leaves_state(env: HACoEnv, shape: tuple[int, ...
     obs, _ = env.reset(seed=0)
     env.step(_hold_action(obs))  # not a fresh state: contacts, warmstart, histories
     before = _snapshot(env)
-    with pytest.raises(ValueError, match=re.escape(f"action has shape {shape}, expected ({ACTION_DIM},)")):
+    with pytest.raises(
+        ValueError, match=re.escape(f"action has shape {shape}, expected ({ACTION_DIM},)")
+    ):
         env.step(np.zeros(shape, dtype=np.float32))
     _assert_untouched(before, _snapshot(env))
 

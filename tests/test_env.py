@@ -14,10 +14,10 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import REPO, subprocess_env
 from gymnasium.utils.env_checker import check_env
 
 import haco_bench
-from conftest import REPO, subprocess_env
 from haco_bench.control import mat_to_rot6d
 from haco_bench.control.actions import SLICES
 from haco_bench.envs.base import HACoEnv
@@ -63,7 +63,7 @@ def test_check_env_and_spaces(env_id: str) -> None:
     _assert_obs(obs, env.observation_space, C.CAMERAS)
     assert env.action_space.shape == (62,) and env.action_space.dtype == np.float32
     assert info["instruction"] == env.unwrapped.instruction == TASKS[env_id]["instruction"]
-    for k in range(3):
+    for _ in range(3):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         _assert_obs(obs, env.observation_space, C.CAMERAS)
         assert np.isfinite(reward)
@@ -76,7 +76,9 @@ def test_check_env_and_spaces(env_id: str) -> None:
     u = env.unwrapped
     for k, site in enumerate(C.EE_SITES):
         sid = u.model.site(site).id
-        np.testing.assert_allclose(obs["state"][112 + 9 * k : 115 + 9 * k], u.data.site_xpos[sid], rtol=1e-6)
+        np.testing.assert_allclose(
+            obs["state"][112 + 9 * k : 115 + 9 * k], u.data.site_xpos[sid], rtol=1e-6
+        )
         np.testing.assert_allclose(
             obs["state"][115 + 9 * k : 121 + 9 * k], mat_to_rot6d(u.data.site_xmat[sid]), atol=1e-6
         )
@@ -85,7 +87,11 @@ def test_check_env_and_spaces(env_id: str) -> None:
 
 def _equality_bodies(model: mujoco.MjModel, i: int) -> set[int]:
     """Every body equality `i` acts on (world = 0 included)."""
-    t, o1, o2 = mujoco.mjtEq(int(model.eq_type[i])), int(model.eq_obj1id[i]), int(model.eq_obj2id[i])
+    t, o1, o2 = (
+        mujoco.mjtEq(int(model.eq_type[i])),
+        int(model.eq_obj1id[i]),
+        int(model.eq_obj2id[i]),
+    )
     eq = mujoco.mjtEq
     obj = mujoco.mjtObj
 
@@ -127,7 +133,9 @@ def _robot_object_equalities(model: mujoco.MjModel) -> list[str]:
     """Equalities that involve a robot body together with a non-robot body."""
     bad = []
     for i in range(model.neq):
-        robot = {model.body(b).name.startswith(("left_", "right_")) for b in _equality_bodies(model, i)}
+        robot = {
+            model.body(b).name.startswith(("left_", "right_")) for b in _equality_bodies(model, i)
+        }
         if robot == {True, False}:
             bad.append(model.equality(i).name)
     return bad
@@ -186,7 +194,11 @@ def test_make_without_import_in_fresh_process() -> None:
         "print(env.spec.id, env.spec.max_episode_steps, obs['state'].shape)\n"
     )
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["HACo/UnscrewCap-v0", str(TASKS["HACo/UnscrewCap-v0"]["max_episode_steps"]), "(130,)"]
+    assert r.stdout.split() == [
+        "HACo/UnscrewCap-v0",
+        str(TASKS["HACo/UnscrewCap-v0"]["max_episode_steps"]),
+        "(130,)",
+    ]
 
 
 def test_import_builds_nothing() -> None:
@@ -214,7 +226,7 @@ def _actions(env: gym.Env, n: int, seed: int) -> list[np.ndarray]:
     out = []
     for _ in range(n):
         a = rng.uniform(low, high).astype(np.float32)
-        for (pos, rot), side in zip(start, C.SIDES):
+        for (pos, rot), side in zip(start, C.SIDES, strict=False):
             a[SLICES[f"{side}_ee_pos"]] = pos + rng.uniform(-0.01, 0.01, 3)
             a[SLICES[f"{side}_ee_rot6d"]] = mat_to_rot6d(rot) + rng.uniform(-0.05, 0.05, 6)
         out.append(np.clip(a, low, high))
@@ -247,7 +259,7 @@ def _digest(observations) -> str:
 def test_same_seed_same_trajectory_in_process() -> None:
     runs = [list(_rollout_observations()), list(_rollout_observations())]
     assert len(runs[0]) == len(runs[1]) >= N_DET + 1
-    for k, (a, b) in enumerate(zip(*runs)):
+    for k, (a, b) in enumerate(zip(*runs, strict=False)):
         for key in a:
             assert a[key].tobytes() == b[key].tobytes(), (k, key)
     # the rollout did something: the arms moved and images changed
@@ -259,7 +271,9 @@ def test_same_seed_same_trajectory_in_process() -> None:
 
 def test_same_seed_same_trajectory_in_new_process() -> None:
     here = _digest(_rollout_observations())
-    r = _run("import sys; sys.path.insert(0, 'tests'); import test_env as t; print(t._digest(t._rollout_observations()))")
+    r = _run(
+        "import sys; sys.path.insert(0, 'tests'); import test_env as t; print(t._digest(t._rollout_observations()))"
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == here
 
@@ -315,7 +329,9 @@ def test_fuzz_hostile_actions() -> None:
             resets += 1
     elapsed = time.perf_counter() - t0
     env.close()
-    print(f"\nfuzz: {N_FUZZ} steps in {elapsed:.1f} s ({N_FUZZ / elapsed:.0f} steps/s), {resets} resets")
+    print(
+        f"\nfuzz: {N_FUZZ} steps in {elapsed:.1f} s ({N_FUZZ / elapsed:.0f} steps/s), {resets} resets"
+    )
     assert resets > 0  # hostile actions end episodes (failures), and reset works after them
     assert not bad_qacc, f"unstable simulation (bad qacc, auto-reset by MuJoCo) at {bad_qacc[:5]}"
 
@@ -330,7 +346,7 @@ def _press_steps(env: gym.Env, n: int = 30):
     m, d = u.model, u.data
     start = u.task.initial_ee()
     a = np.zeros(62, np.float32)
-    for (pos, rot), side in zip(start, C.SIDES):
+    for (pos, rot), side in zip(start, C.SIDES, strict=False):
         a[SLICES[f"{side}_ee_pos"]], a[SLICES[f"{side}_ee_rot6d"]] = pos, mat_to_rot6d(rot)
     a[SLICES["left_hand_q"]] = env.action_space.high[SLICES["left_hand_q"]]
     cap = u.task.privileged_state(m, d)["cap_pos"]
@@ -375,7 +391,9 @@ def test_partial_dropout_zeros_exactly_the_dropped_channels() -> None:
     for obs in _press_steps(env):
         mt, mq = obs["masks/tactile"], obs["masks/torque"]
         assert set(np.unique(mt)) <= {0.0, 1.0} and set(np.unique(mq)) <= {0.0, 1.0}
-        assert not np.any(obs["tactile/wrench"][mt == 0]) and not np.any(obs["tactile/deform"][mt == 0])
+        assert not np.any(obs["tactile/wrench"][mt == 0]) and not np.any(
+            obs["tactile/deform"][mt == 0]
+        )
         assert not np.any(obs["torque"][:, mq == 0])
     assert 0 < mq.sum() < 44  # p = 0.5 over 44 channels: all or none is ~1e-13
     env.close()
@@ -433,7 +451,14 @@ def test_cli_view_unknown_task_is_one_line_error() -> None:
 
 # ------------------------------------------------------------------------ __all__
 @pytest.mark.parametrize(
-    "module", ["haco_bench", "haco_bench.sensing", "haco_bench.control", "haco_bench.tasks", "haco_bench.envs"]
+    "module",
+    [
+        "haco_bench",
+        "haco_bench.sensing",
+        "haco_bench.control",
+        "haco_bench.tasks",
+        "haco_bench.envs",
+    ],
 )
 def test_all_names_resolve(module: str) -> None:
     mod = importlib.import_module(module)

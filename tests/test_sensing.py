@@ -6,7 +6,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from haco_bench.sensing import History, deformation_map, deformation_maps, fingertip_wrench, hand_joint_torques
+from haco_bench.sensing import (
+    History,
+    deformation_map,
+    deformation_maps,
+    fingertip_wrench,
+    hand_joint_torques,
+)
 from haco_bench.sensing.haptics import pad_grid
 from haco_bench.sim import constants as C
 from haco_bench.sim.hand import add_hand, add_hand_actuators
@@ -64,7 +70,12 @@ def _press_model(
     spec = _new_spec()
     w = spec.worldbody
     if surface == "box":
-        w.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_BOX, size=(0.05, 0.05, 0.01), pos=(0, 0, -0.01))
+        w.add_geom(
+            name="surface",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=(0.05, 0.05, 0.01),
+            pos=(0, 0, -0.01),
+        )
     else:
         w.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(0.1, 0.1, 0.01))
     c, s = np.cos(tilt), np.sin(tilt)
@@ -74,7 +85,12 @@ def _press_model(
     )  # fmt: skip
     b = w.add_body(name="finger", pos=(0, 0, R_PAD + H_PAD * s + 0.001))
     b.add_joint(name="slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=(0, 0, 1))
-    b.add_geom(name="pad", fromto=(-H_PAD * c, 0, H_PAD * s, H_PAD * c, 0, -H_PAD * s), mass=PAD_MASS, **pad)
+    b.add_geom(
+        name="pad",
+        fromto=(-H_PAD * c, 0, H_PAD * s, H_PAD * c, 0, -H_PAD * s),
+        mass=PAD_MASS,
+        **pad,
+    )
     b.add_site(name="pad_site", pos=site_pos, quat=site_quat)
     idle = w.add_body(name="idle", pos=(0.0, 0.0, 0.5))
     idle.add_geom(name="idle_pad", fromto=(-H_PAD, 0, 0, H_PAD, 0, 0), mass=0.01, **pad)
@@ -130,7 +146,9 @@ def test_pad_wrench_in_rotated_site_frame(phi: float) -> None:
     pad_of_geom, sites = _pads(model)
     w = fingertip_wrench(model, data, pad_of_geom, sites)[0]
     weight = PAD_MASS * G + 5.0
-    np.testing.assert_allclose(w[:3], [0.0, weight * np.sin(phi), weight * np.cos(phi)], rtol=0.02, atol=1e-3)
+    np.testing.assert_allclose(
+        w[:3], [0.0, weight * np.sin(phi), weight * np.cos(phi)], rtol=0.02, atol=1e-3
+    )
 
 
 @pytest.mark.parametrize("surface", ["box", "plane"])
@@ -181,7 +199,9 @@ def test_deformation_zero_without_contact() -> None:
 
 def test_deformation_peak_at_contact_cell() -> None:
     """A generic site offset: the argmax cell is the one nearest the projected contact."""
-    model = _press_model(tilt=0.15, site_pos=(0.0031, 0.0017, 0.0), site_quat=_tilted_pad_frame(0.15))
+    model = _press_model(
+        tilt=0.15, site_pos=(0.0031, 0.0017, 0.0), site_quat=_tilted_pad_frame(0.15)
+    )
     data = _press(model, 5.0)
     local, depth = _single_contact(model, data)
     assert depth > 0
@@ -241,7 +261,9 @@ def test_deformation_map_synthetic_point() -> None:
     assert np.all(m[(uu - u[i]) ** 2 + (vv - v[j]) ** 2 >= a**2] == 0.0)
     assert np.all(m >= 0.0)
     # No indentation for non-positive depths; overlapping patches take the maximum.
-    none = deformation_map(np.array([[0.0, 0.0], [u[i], v[j]]]), np.array([0.0, -1e-3]), radius, u, v)
+    none = deformation_map(
+        np.array([[0.0, 0.0], [u[i], v[j]]]), np.array([0.0, -1e-3]), radius, u, v
+    )
     np.testing.assert_array_equal(none, 0.0)
     both = deformation_map(
         np.array([[u[i], v[j]], [u[i], v[j]]]), np.array([depth, 0.2e-3]), radius, u, v
@@ -278,7 +300,9 @@ def _hand_model(with_box: bool) -> mujoco.MjModel:
     return spec.compile()
 
 
-def _settled_torques(model: mujoco.MjModel, settle_s: float = 2.0) -> tuple[np.ndarray, mujoco.MjData]:
+def _settled_torques(
+    model: mujoco.MjModel, settle_s: float = 2.0
+) -> tuple[np.ndarray, mujoco.MjData]:
     data = mujoco.MjData(model)
     data.ctrl[:] = 0.0  # servo targets: open, flat hand
     mujoco.mj_step(model, data, round(settle_s / model.opt.timestep))
@@ -313,7 +337,9 @@ def test_held_object_shows_in_mcp_torques() -> None:
     assert np.linalg.norm(data.qvel[-6:]) < 1e-3, "the box has not come to rest"
     # The box rests on the fingers: every contact is box-on-finger, none on palm or thumb.
     pairs = [tuple(data.contact.geom[i]) for i in range(data.ncon)]
-    others = [model.geom(g1 if g2 == box_geom else g2).name for g1, g2 in pairs if box_geom in (g1, g2)]
+    others = [
+        model.geom(g1 if g2 == box_geom else g2).name for g1, g2 in pairs if box_geom in (g1, g2)
+    ]
     assert len(others) >= 2, others
     assert all(n.split("_")[1] in FINGERS[:3] for n in others), others
     touched = {n.split("_")[1] for n in others}
@@ -326,7 +352,9 @@ def test_held_object_shows_in_mcp_torques() -> None:
     expected = BOX_MASS * G * lever
     assert delta.sum() > 0
     assert 0.3 * expected < delta.sum() < 3.0 * expected, (delta, expected)
-    for f, dtau in zip(FINGERS, delta):  # digits the box does not touch carry none of it
+    for f, dtau in zip(
+        FINGERS, delta, strict=False
+    ):  # digits the box does not touch carry none of it
         if f not in touched:
             assert abs(dtau) < 0.05 * expected, (f, dtau)
         else:

@@ -150,7 +150,7 @@ def test_fingertips_turn_cap_by_friction_until_thread_releases():
 
 
 def test_released_bottle_drops(env):
-    t, d, m = env.task, env.data, env.model
+    d, m = env.data, env.model
     q = m.joint("bottle_free").qposadr[0]
     cq = m.joint("cap_free").qposadr[0]
     d.qpos[q + 2] += 0.08  # the bottle is let go 8 cm above the table

@@ -17,7 +17,6 @@ import os
 import shutil
 import subprocess
 import sys
-import sysconfig
 import textwrap
 import zipfile
 from pathlib import Path
@@ -55,7 +54,9 @@ def _shipped_files(repo: Path) -> list[str]:
     """Files (relative to ``repo``) git would ship: tracked plus untracked-but-not-ignored."""
     out = subprocess.run(
         ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-        cwd=repo, capture_output=True, check=True,
+        cwd=repo,
+        capture_output=True,
+        check=True,
     ).stdout.decode()
     return sorted({p for p in out.split("\0") if p and (repo / p).is_file()})
 
@@ -64,8 +65,9 @@ def _copy_source(dst: Path) -> None:
     try:
         files = _shipped_files(REPO)
     except (OSError, subprocess.CalledProcessError):  # no git / not a checkout: copy the tree
-        ignore = shutil.ignore_patterns(".git", ".venv", "__pycache__", "*.pyc", ".pytest_cache",
-                                        "dist", "build", "*.egg-info")
+        ignore = shutil.ignore_patterns(
+            ".git", ".venv", "__pycache__", "*.pyc", ".pytest_cache", "dist", "build", "*.egg-info"
+        )
         shutil.copytree(REPO, dst, ignore=ignore)
         return
     for rel in files:
@@ -111,7 +113,8 @@ def test_wheel_installs_and_runs_outside_repo(tmp_path: Path) -> None:
     # Build (isolated: the build env fetches hatchling, as any user's `python -m build` would).
     build = subprocess.run(
         [sys.executable, "-m", "build", "--wheel", "--outdir", str(dist), str(src)],
-        capture_output=True, text=True,
+        capture_output=True,
+        text=True,
     )
     assert build.returncode == 0, (
         f"wheel build failed:\n{build.stdout[-4000:]}\n{build.stderr[-4000:]}"
@@ -121,8 +124,13 @@ def test_wheel_installs_and_runs_outside_repo(tmp_path: Path) -> None:
     wheel = wheels[0]
 
     names = set(zipfile.ZipFile(wheel).namelist())
-    for required in ("haco_bench/_data/tasks/unscrew_cap.toml", "haco_bench/py.typed",
-                     "haco_bench/__init__.py", "haco_bench/paths.py", "haco_policy/__init__.py"):
+    for required in (
+        "haco_bench/_data/tasks/unscrew_cap.toml",
+        "haco_bench/py.typed",
+        "haco_bench/__init__.py",
+        "haco_bench/paths.py",
+        "haco_policy/__init__.py",
+    ):
         assert required in names, f"{required} missing from {wheel.name}"
     assert any(n.startswith("haco_bench/_data/assets/") for n in names), (
         f"no haco_bench/_data/assets/ entries in {wheel.name}"
@@ -140,17 +148,33 @@ def test_wheel_installs_and_runs_outside_repo(tmp_path: Path) -> None:
     (venv_site[0] / "_dev_deps.pth").write_text(f"{mirror}\n")
 
     install = subprocess.run(
-        [sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps",
-         "--no-index", "--disable-pip-version-check", str(wheel)],
-        capture_output=True, text=True, env=_child_env(),
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            str(py),
+            "install",
+            "--no-deps",
+            "--no-index",
+            "--disable-pip-version-check",
+            str(wheel),
+        ],
+        capture_output=True,
+        text=True,
+        env=_child_env(),
     )
     assert install.returncode == 0, f"pip install failed:\n{install.stdout}\n{install.stderr}"
     assert (venv / "bin" / "haco-bench").exists(), "console script not installed"
 
     work.mkdir()
     run = subprocess.run(
-        [str(py), "-I", "-c", _SMOKE], cwd=work, capture_output=True, text=True,
-        env=_child_env(), timeout=600,
+        [str(py), "-I", "-c", _SMOKE],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        env=_child_env(),
+        timeout=600,
     )
     assert run.returncode == 0, f"smoke run failed:\n{run.stdout[-4000:]}\n{run.stderr[-4000:]}"
     info = json.loads(run.stdout.strip().splitlines()[-1])

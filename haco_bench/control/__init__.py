@@ -1,6 +1,12 @@
 """Low-level control: differential IK (mink), joint servos, action handling."""
 
-from haco_bench.control.actions import ACTION_DIM, SLICES, action_bounds, clip_action, validate_action
+from haco_bench.control.actions import (
+    ACTION_DIM,
+    SLICES,
+    action_bounds,
+    clip_action,
+    validate_action,
+)
 from haco_bench.control.ik import ArmIK
 from haco_bench.control.rotations import mat_to_rot6d, rot6d_to_mat
 from haco_bench.control.servo import JointServos

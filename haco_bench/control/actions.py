@@ -34,7 +34,9 @@ def validate_action(action: npt.ArrayLike) -> np.ndarray:
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as err:
-        raise ValueError(f"action must be a numeric array of shape ({ACTION_DIM},): {err}") from None
+        raise ValueError(
+            f"action must be a numeric array of shape ({ACTION_DIM},): {err}"
+        ) from None
     if a.shape != (ACTION_DIM,):
         raise ValueError(
             f"action has shape {a.shape}, expected ({ACTION_DIM},) "
@@ -42,7 +44,9 @@ def validate_action(action: npt.ArrayLike) -> np.ndarray:
         )
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
-        raise ValueError(f"action has non-finite values (NaN/inf) at indices {bad.tolist()}; state unchanged")
+        raise ValueError(
+            f"action has non-finite values (NaN/inf) at indices {bad.tolist()}; state unchanged"
+        )
     return a.copy()
 
 

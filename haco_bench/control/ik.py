@@ -47,7 +47,11 @@ class ArmIK:
             # IK model; their contacts are the task's business)
             mink.CollisionAvoidanceLimit(
                 self.model,
-                [(links["left"], ["table"]), (links["right"], ["table"]), (links["left"], links["right"])],
+                [
+                    (links["left"], ["table"]),
+                    (links["right"], ["table"]),
+                    (links["left"], links["right"]),
+                ],
                 minimum_distance_from_collisions=0.02,
                 collision_detection_distance=0.08,
             ),
@@ -67,7 +71,7 @@ class ArmIK:
 
     def solve(self, targets: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """One control step of IK toward [(pos (3,), rot (3,3))] x 2; returns q_arm (12,)."""
-        for task, (pos, rot) in zip(self.tasks, targets):
+        for task, (pos, rot) in zip(self.tasks, targets, strict=False):
             task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot), pos))
         step = self.dt / self.iterations
         for _ in range(self.iterations):

@@ -10,7 +10,14 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from haco_bench.control import ArmIK, JointServos, action_bounds, clip_action, mat_to_rot6d, rot6d_to_mat
+from haco_bench.control import (
+    ArmIK,
+    JointServos,
+    action_bounds,
+    clip_action,
+    mat_to_rot6d,
+    rot6d_to_mat,
+)
 from haco_bench.control.actions import SLICES, validate_action
 from haco_bench.sensing.suite import HISTORY, HapticSuite
 from haco_bench.sim import constants as C
@@ -130,7 +137,8 @@ class HACoEnv(gym.Env):
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         inf = np.inf
         obs = {
-            f"images/{c}": spaces.Box(0, 255, (image_size, image_size, 3), np.uint8) for c in cameras
+            f"images/{c}": spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+            for c in cameras
         }
         obs |= {
             "state": spaces.Box(-inf, inf, (130,), np.float32),
@@ -169,7 +177,9 @@ class HACoEnv(gym.Env):
     # ------------------------------------------------------------------------------ step
     def step(self, action):
         if not self._was_reset:
-            raise RuntimeError("HACoEnv.step() called before reset(); call env.reset(seed=...) first")
+            raise RuntimeError(
+                "HACoEnv.step() called before reset(); call env.reset(seed=...) first"
+            )
         a = validate_action(action)  # raises before anything changes
         a, n_clipped = clip_action(a, self.action_space.low, self.action_space.high)
         targets, degenerate = [], 0

@@ -66,7 +66,11 @@ def cap_press_turn(
     state = {"psi": 0.0, "top": d.xpos[task.cap] + [0.0, 0.0, 0.004]}
 
     def ee(psi: float, h: float) -> np.ndarray:
-        return state["top"] + [0.0, 0.0, h] + _rz(psi) @ FINGERS_DOWN @ (np.asarray(EE_POS) - PRESS_POINT)
+        return (
+            state["top"]
+            + [0.0, 0.0, h]
+            + _rz(psi) @ FINGERS_DOWN @ (np.asarray(EE_POS) - PRESS_POINT)
+        )
 
     def move(n: int, psi: float, h: float) -> Iterator[np.ndarray]:
         p0, q0, psi0 = a[9:12].copy(), a[40:62].copy(), state["psi"]
@@ -108,7 +112,9 @@ def wrap_hand_q(close: float) -> np.ndarray:
     return q
 
 
-def bottle_wrap(env, *, close: float = 1.0, height_m: float = 0.0, steps: int = 40) -> Iterator[np.ndarray]:
+def bottle_wrap(
+    env, *, close: float = 1.0, height_m: float = 0.0, steps: int = 40
+) -> Iterator[np.ndarray]:
     """Actions that bring the left palm onto the bottle wall and close the hand round it
     (nominal: the closing pose goes through the wall). The right hand holds its pose."""
     base = env.unwrapped

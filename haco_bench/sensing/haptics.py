@@ -15,7 +15,9 @@ import mujoco
 import numpy as np
 
 
-def pad_contacts(data: mujoco.MjData, pad_of_geom: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pad_contacts(
+    data: mujoco.MjData, pad_of_geom: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Contacts touching a pad: (contact ids, pad index, +1 if the pad is geom1 else -1).
 
     `pad_of_geom` maps geom id -> pad index (0..9) or -1.
@@ -69,8 +71,11 @@ def pad_grid(half_length_m: float, half_width_m: float, res: int) -> tuple[np.nd
 
 
 def deformation_map(
-    points_m: np.ndarray, depths_m: np.ndarray, pad_radius_m: float,
-    u: np.ndarray, v: np.ndarray,
+    points_m: np.ndarray,
+    depths_m: np.ndarray,
+    pad_radius_m: float,
+    u: np.ndarray,
+    v: np.ndarray,
 ) -> np.ndarray:
     """(R, R) pad indentation in mm from contact points (k, 2) in the pad's (x, y) plane.
 
@@ -84,14 +89,20 @@ def deformation_map(
     pts, depth = points_m[keep], depths_m[keep]
     cell = max(u[1] - u[0], v[1] - v[0]) if len(u) > 1 else 1e-3
     a2 = np.maximum(pad_radius_m * depth, cell**2)  # (k,) patch radius squared
-    rho2 = (u[None, :, None] - pts[:, 0, None, None]) ** 2 + (v[None, None, :] - pts[:, 1, None, None]) ** 2
+    rho2 = (u[None, :, None] - pts[:, 0, None, None]) ** 2 + (
+        v[None, None, :] - pts[:, 1, None, None]
+    ) ** 2
     patch = depth[:, None, None] * np.clip(1.0 - rho2 / a2[:, None, None], 0.0, None)
     return patch.max(axis=0) * 1e3
 
 
 def deformation_maps(
-    data: mujoco.MjData, pad_of_geom: np.ndarray, pad_site_ids: np.ndarray,
-    pad_half_length_m: np.ndarray, pad_radius_m: np.ndarray, res: int,
+    data: mujoco.MjData,
+    pad_of_geom: np.ndarray,
+    pad_site_ids: np.ndarray,
+    pad_half_length_m: np.ndarray,
+    pad_radius_m: np.ndarray,
+    res: int,
 ) -> np.ndarray:
     """(n_pads, R, R) indentation maps (mm) of every pad from the current contacts."""
     maps = np.zeros((len(pad_site_ids), res, res))
@@ -109,7 +120,9 @@ def deformation_maps(
     v = np.stack([g[1] for g in grids])
     cell = np.maximum(u[:, 1] - u[:, 0], v[:, 1] - v[:, 0])
     a2 = np.maximum(pad_radius_m[pad] * depth, cell**2)
-    rho2 = (u[:, :, None] - local[:, 0, None, None]) ** 2 + (v[:, None, :] - local[:, 1, None, None]) ** 2
+    rho2 = (u[:, :, None] - local[:, 0, None, None]) ** 2 + (
+        v[:, None, :] - local[:, 1, None, None]
+    ) ** 2
     patch = depth[:, None, None] * np.clip(1.0 - rho2 / a2[:, None, None], 0.0, None)
     np.maximum.at(maps, pad, patch)
     return maps * 1e3

@@ -44,7 +44,9 @@ def add_arm(
     for k, (a, b, r) in enumerate(_LINK_GEOMS["base"]):
         _capsule(base, f"{p}base_geom{k}", a, b, r, side, C.ARM_BASE_MASS, rgba)
     body = base
-    for (name, bpos, bquat, axis, rng, mass), joint in zip(C.ARM_BODIES, C.ARM_JOINTS):
+    for (name, bpos, bquat, axis, rng, mass), joint in zip(
+        C.ARM_BODIES, C.ARM_JOINTS, strict=False
+    ):
         body = body.add_body(name=p + name, pos=bpos, quat=bquat)
         body.gravcomp = 1.0  # the UR controller compensates gravity (no servo sag)
         body.add_joint(

@@ -20,7 +20,10 @@ BASE_POS = {
     "left": (-0.42, 0.28, TABLE_Z + PEDESTAL_H),
     "right": (-0.42, -0.28, TABLE_Z + PEDESTAL_H),
 }
-BASE_QUAT = {"left": (0.70710678, 0.0, 0.0, 0.70710678), "right": (0.70710678, 0.0, 0.0, 0.70710678)}
+BASE_QUAT = {
+    "left": (0.70710678, 0.0, 0.0, 0.70710678),
+    "right": (0.70710678, 0.0, 0.0, 0.70710678),
+}
 # End-effector point in the flange (= palm) frame: 3.4 cm in front of the palm, where the
 # thumb pad meets the curled index pad in a pinch (found by least squares on the FK).
 EE_POS = (0.034, 0.020, 0.095)

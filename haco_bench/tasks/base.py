@@ -55,8 +55,9 @@ class Task(abc.ABC):
     ) -> None:  # fmt: skip
         """Randomise model parameters (from `pristine` values) and set the object state."""
 
-    def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        """Runtime physics events at a control step (e.g. a thread running out)."""
+    def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:  # noqa: B027
+        """Runtime physics events at a control step (e.g. a thread running out); none by
+        default."""
 
     @abc.abstractmethod
     def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData) -> TaskStatus:

@@ -204,16 +204,21 @@ class UnscrewCap(Task):
         model.body_inertia[self.bottle] = pristine.body_inertia[self.bottle] * ms
         mu = u(r.friction)
         model.geom_friction[self.object_geoms, 0] = mu
-        model.dof_frictionloss[self.hinge_dof] = self.spec.thread.hinge_friction_nm + u(r.tightness_nm)
-        pos = np.array([u(r.bottle_x), u(r.bottle_y), TABLE_Z + self.spec.bottle.half_height_m + 1e-4])
+        model.dof_frictionloss[self.hinge_dof] = self.spec.thread.hinge_friction_nm + u(
+            r.tightness_nm
+        )
+        pos = np.array(
+            [u(r.bottle_x), u(r.bottle_y), TABLE_Z + self.spec.bottle.half_height_m + 1e-4]
+        )
         quat = _yaw_quat(u(r.bottle_yaw))
         data.qpos[self.bottle_q : self.bottle_q + 7] = np.r_[pos, quat]
         rot = np.zeros(9)
         mujoco.mju_quat2Mat(rot, quat)
-        data.qpos[self.cap_q : self.cap_q + 7] = np.r_[pos + rot.reshape(3, 3) @ self.cap_offset, quat]
+        data.qpos[self.cap_q : self.cap_q + 7] = np.r_[
+            pos + rot.reshape(3, 3) @ self.cap_offset, quat
+        ]
         data.eq_active[[self.eq_thread, self.eq_weld]] = 1
         self._released_turns = None
-
 
     def after_step(self, model, data) -> None:
         if data.eq_active[self.eq_thread] and self.turns(data) >= self.spec.thread.release_turns:
