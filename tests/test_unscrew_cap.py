@@ -11,7 +11,7 @@ import pytest
 
 from haco_bench.control import mat_to_rot6d
 from haco_bench.envs.base import HACoEnv
-from haco_bench.expert import cap_press_turn
+from haco_bench.expert import bottle_wrap, cap_press_turn, cap_scissor_lift
 
 
 @pytest.fixture
@@ -149,6 +149,27 @@ def test_fingertips_turn_cap_by_friction_until_thread_releases():
     env.close()
 
 
+def test_success_is_reachable_by_contact_alone():
+    """Press-and-turn until the thread runs out, then a scissor grasp between the index
+    and middle fingertips lifts the cap 3 cm clear of the neck: success, no failure."""
+    env = HACoEnv(task="unscrew_cap", cameras=())
+    env.reset(seed=1)
+    info, success_step = {}, None
+    for phase in (cap_press_turn, cap_scissor_lift):
+        for k, action in enumerate(phase(env)):
+            _, reward, terminated, _, info = env.step(action)
+            if terminated:
+                success_step = k
+                break
+        if success_step is not None:
+            break
+    assert info["success"] and info["failure"] is None
+    assert info["task/released"] == 1.0 and info["task/cap_lift_m"] >= 0.03
+    assert info["task/cap_force_n"] > 0.0  # held by the fingertips
+    assert reward >= 1.0  # progress increment + success bonus
+    env.close()
+
+
 def test_released_bottle_drops(env):
     d, m = env.data, env.model
     q = m.joint("bottle_free").qposadr[0]
@@ -174,6 +195,40 @@ def test_pressing_down_on_cap_crushes(env):
         info["task/cap_force_n"] > lim.cap_crush_force_n
         or info["task/bottle_wall_force_n"] > lim.crush_force_n
     )
+
+
+def test_squeezing_bottle_crushes(env):
+    """The left hand wraps the bottle: a snug wrap holds it, an over-closed (nominal,
+    through-the-wall) wrap squeezes the thin wall past the crush limit."""
+    lim = env.task.spec.limits
+    peak = {}
+    for close in (1.0, 1.6):
+        env.reset(seed=0)
+        info, peak[close] = {}, 0.0
+        for action in bottle_wrap(env, close=close):
+            _, _, terminated, _, info = env.step(action)
+            peak[close] = max(peak[close], info["task/bottle_wall_force_n"])
+            if terminated:
+                break
+        if close == 1.0:
+            assert info["failure"] is None and 2.0 < peak[close] < lim.crush_force_n
+    assert info["failure"] == "crush" and peak[1.6] > lim.crush_force_n
+
+
+def test_squeezing_cap_crushes(env):
+    """A scissor grasp that squeezes the cap hard (nominal pose well through it) loads the
+    cap past its crush limit; the nominal lift squeeze stays below it."""
+    lim = env.task.spec.limits
+    for squeeze, expect in ((0.0, None), (0.3, "crush")):
+        env.reset(seed=0)
+        info, peak = {}, 0.0
+        for action in cap_scissor_lift(env, squeeze_rad=squeeze, lift_m=0.0):
+            _, _, terminated, _, info = env.step(action)
+            peak = max(peak, info["task/cap_force_n"])
+            if terminated:
+                break
+        assert info["failure"] == expect, (squeeze, peak)
+    assert peak > lim.cap_crush_force_n
 
 
 def test_gentle_push_at_neck_tips(env):

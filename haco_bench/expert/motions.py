@@ -21,6 +21,9 @@ from haco_bench.sim.robot import EE_POS
 FINGERS_DOWN = np.column_stack([(1, 0, 0), (0, -1, 0), (0, 0, -1)]).astype(float)
 # Point of the hand (palm frame) between the index and middle fingertips.
 PRESS_POINT = np.array([0.002, 0.02, 0.200])
+# Between the index and middle pad centres (fingers straight): where a scissor grasp
+# holds the cap.
+SCISSOR_POINT = np.array([0.0, 0.02, 0.189])
 
 
 def hold_action(env) -> np.ndarray:
@@ -47,6 +50,51 @@ def press_hand_q() -> np.ndarray:
     q[17] = 0.2  # pinky CMC
     q[[0, 2, 4]] = 0.3, 0.6, 0.8  # thumb out of the way
     return q
+
+
+def scissor_hand_q(spread_rad: float) -> np.ndarray:
+    """(22,) right hand: index and middle abducted apart by `spread_rad` each (negative
+    = squeezed together), the other digits as in `press_hand_q`."""
+    q = press_hand_q()
+    q[[8, 12]] = 0.0  # straight distal joints: the pads' sides face each other
+    q[6], q[10] = -spread_rad, spread_rad  # index, middle MCP_AA
+    return q
+
+
+def cap_scissor_lift(
+    env, *, psi_rad: float | None = None, squeeze_rad: float = 0.0, lift_m: float = 0.06,
+    hold_steps: int = 20,
+) -> Iterator[np.ndarray]:  # fmt: skip
+    """Actions that take the cap between the index and middle fingertips (a scissor
+    grasp: the fingers spread, straddle the skirt, and adduct to `-squeeze_rad`, a pose
+    that goes through the cap) and lift it `lift_m`, holding there `hold_steps`."""
+    base = env.unwrapped
+    task, d = base.task, base.data
+    a = hold_action(env)
+    if psi_rad is None:  # keep the hand's current yaw about the vertical
+        x = d.site_xmat[base._ee_sites[1]].reshape(3, 3)[:, 0]
+        psi_rad = float(np.arctan2(x[1], x[0]))
+    rot = _rz(psi_rad) @ FINGERS_DOWN
+    a[12:18] = mat_to_rot6d(rot)
+    mid = d.xpos[task.cap] + [0.0, 0.0, -0.004]  # skirt mid-height
+
+    def ee(h: float) -> np.ndarray:
+        return mid + [0.0, 0.0, h] + rot @ (np.asarray(EE_POS) - SCISSOR_POINT)
+
+    def move(n: int, pos: np.ndarray, q: np.ndarray | None = None) -> Iterator[np.ndarray]:
+        p0, q0 = a[9:12].copy(), a[40:62].copy()
+        for i in range(1, n + 1):
+            a[9:12] = p0 + (pos - p0) * i / n
+            if q is not None:
+                a[40:62] = q0 + (q - q0) * i / n
+            yield a.copy()
+
+    yield from move(8, ee(0.04))
+    yield from move(8, ee(0.04), scissor_hand_q(0.22))
+    yield from move(15, ee(0.0))
+    yield from move(10, ee(0.0), scissor_hand_q(-squeeze_rad))
+    yield from move(round(lift_m / 0.0017), ee(lift_m))
+    yield from move(hold_steps, ee(lift_m))
 
 
 def cap_press_turn(
@@ -96,15 +144,17 @@ def cap_press_turn(
         yield from move(4, 0.0, -depth_m)
 
 
-# Left hand wrapping the bottle from +y: palm normal -y, fingers forward (+x), thumb up.
-WRAP_ROT = np.column_stack([(0, -1, 0), (0, 0, -1), (1, 0, 0)]).astype(float)
+# Left hand wrapping the bottle from +y: palm normal -y, fingers pointing back (-x),
+# thumb down (thumb up would reach the cap and the right hand).
+WRAP_ROT = np.column_stack([(0, -1, 0), (0, 0, 1), (-1, 0, 0)]).astype(float)
 # Bottle axis point in the left palm frame when the palm touches the wall: palm surface
 # (x = 9 mm) plus the wall radius, at the finger bases' span.
 WRAP_POINT = np.array([0.009, 0.0, 0.085])
 
 
 def wrap_hand_q(close: float) -> np.ndarray:
-    """(22,) left hand: fingers and thumb flexed by `close` in [0, 1] round a bottle."""
+    """(22,) left hand: fingers and thumb flexed by `close` (1 = a snug wrap of the
+    bottle; more goes through the wall) round a bottle."""
     q = np.zeros(22)
     for mcp, pip, dip in ((5, 7, 8), (9, 11, 12), (13, 15, 16), (18, 20, 21)):
         q[mcp], q[pip], q[dip] = 1.0 * close, 1.0 * close, 0.6 * close
@@ -113,27 +163,25 @@ def wrap_hand_q(close: float) -> np.ndarray:
 
 
 def bottle_wrap(
-    env, *, close: float = 1.0, height_m: float = 0.0, steps: int = 40
+    env, *, close: float = 1.0, height_m: float = 0.03, steps: int = 30
 ) -> Iterator[np.ndarray]:
-    """Actions that bring the left palm onto the bottle wall and close the hand round it
-    (nominal: the closing pose goes through the wall). The right hand holds its pose."""
+    """Actions that bring the left palm onto the bottle wall `height_m` above its centre
+    and close the hand round it by `close`. The right hand holds its pose."""
     base = env.unwrapped
     task, d = base.task, base.data
     a = hold_action(env)
     radius = base.model.geom_size[task.wall, 0]
     centre = d.xpos[task.bottle] + [0.0, 0.0, height_m]
-    point = WRAP_POINT + [radius, 0.0, 0.0]
-    touch = centre + WRAP_ROT @ (np.asarray(EE_POS) - point)
-    approach = touch + [0.0, 0.05, 0.0]
+    touch = centre + WRAP_ROT @ (np.asarray(EE_POS) - (WRAP_POINT + [radius, 0.0, 0.0]))
+    approach = touch + [0.0, 0.06, 0.0]
     p0, q0 = a[0:3].copy(), a[18:40].copy()
     a[3:9] = mat_to_rot6d(WRAP_ROT)
-    half = steps // 2
-    for i in range(1, half + 1):
-        a[0:3] = p0 + (approach - p0) * i / half
+    for i in range(1, steps + 1):
+        a[0:3] = p0 + (approach - p0) * i / steps
         yield a.copy()
-    for i in range(1, half + 1):
-        a[0:3] = approach + (touch - approach) * i / half
+    for i in range(1, steps // 2 + 1):
+        a[0:3] = approach + (touch - approach) * i / (steps // 2)
         yield a.copy()
-    for i in range(1, half + 1):
-        a[18:40] = q0 + (wrap_hand_q(close) - q0) * i / half
+    for i in range(1, steps + 1):
+        a[18:40] = q0 + (wrap_hand_q(close) - q0) * i / steps
         yield a.copy()

@@ -7,8 +7,8 @@ free body welded to the follower while threaded. When the hinge passes
 ``release_turns`` the thread runs out: both equalities are switched off and the cap is a
 free body resting on the neck, held only by contact. Turning comes from fingertip
 friction on the cap's skirt. All failures are read from the physics each control step:
-``crush`` (normal force of the robot on the bottle wall or the cap over a limit: a thin
-wall buckles and spills), ``strip`` (axial pull carried by the thread equality over a
+``crush`` (normal force of the robot on the bottle's wall or on the cap over a limit: a
+thin wall buckles and spills), ``strip`` (axial pull carried by the thread equality over a
 limit), ``drop`` (bottle or cap falling), ``tip`` (bottle axis tilted past a limit).
 """
 
@@ -248,18 +248,22 @@ class UnscrewCap(Task):
         return 0.0
 
     def contact_loads(self, model, data) -> tuple[float, float]:
-        """Total normal force N of robot geoms on (bottle, cap)."""
+        """Total normal force N of robot geoms on (the bottle's thin wall, the cap).
+
+        Only the wall counts for the bottle: a thin PET wall buckles under a squeeze,
+        while the shoulder and neck carry axial (top) loads of the order of 100 N.
+        """
         n = data.ncon
         if n == 0:
             return 0.0, 0.0
         g = data.contact.geom[:n]
         robot = self.robot_geom[g[:, 0]] | self.robot_geom[g[:, 1]]
         body = model.geom_bodyid[g]
-        on_bottle = robot & ((body[:, 0] == self.bottle) | (body[:, 1] == self.bottle))
+        on_wall = robot & ((g[:, 0] == self.wall) | (g[:, 1] == self.wall))
         on_cap = robot & ((body[:, 0] == self.cap) | (body[:, 1] == self.cap))
         f6 = np.zeros(6)
         loads = []
-        for sel in (on_bottle, on_cap):
+        for sel in (on_wall, on_cap):
             total = 0.0
             for cid in np.flatnonzero(sel):
                 mujoco.mj_contactForce(model, data, int(cid), f6)
