@@ -1,19 +1,22 @@
 """Env steps/s of HACo/UnscrewCap-v0 next to the raw physics rate of the same model.
 
-For each phase (random actions; both hands in contact with the bottle and cap) the env
-is stepped and the MuJoCo states at each control step are recorded; the raw reference
-replays `mj_step` × substeps from the same states on the same compiled model, so the
-ratio isolates what the env adds (IK, sensing, task checks, rendering).
+For each phase (random actions near the start pose; the scripted press-turn-lift episode
+of `make demo`, with the fingertips in contact) the env is stepped and the MuJoCo state
+at each control step is recorded; the raw reference replays `mj_step` × substeps from
+the same states with the same controls on the same compiled model, so the ratio
+isolates what the env adds (IK, sensing, task checks, rendering).
 
-    python benchmarks/step_rate.py [--steps 100] [--workers-check]
+    python benchmarks/step_rate.py [--steps 300] [--repeats 3] [--no-workers]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Iterator
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -21,28 +24,19 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from haco_bench.envs.base import HACoEnv  # noqa: E402
-from haco_bench.expert import bottle_wrap, cap_press_turn, hold_action  # noqa: E402
+from haco_bench.expert import cap_press_turn, cap_scissor_lift, hold_action  # noqa: E402
 
 STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
-def grasp_actions(env: HACoEnv, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Two-hand grasp of the bottle: the left hand wraps the wall (nominal close-through
-    pose), then the right fingertips press on the cap and turn it. Returns (approach
-    actions, untimed) and (n timed actions in the grasp)."""
-    approach = list(bottle_wrap(env, close=1.0))
-    for a in approach:
-        env.step(a)
-    timed = []
-    for a in cap_press_turn(env, cycles=50):
-        a = a.copy()
-        a[0:9], a[18:40] = approach[-1][0:9], approach[-1][18:40]
-        timed.append(a)
-        if len(timed) == n + 26:
-            break
-    for a in timed[:26]:  # reach the cap (untimed)
-        env.step(a)
-    return approach, timed[26:]
+def scripted_actions(env: HACoEnv) -> Iterator[np.ndarray]:
+    """The scripted UnscrewCap episode of `make demo`: the right fingertips press and
+    turn the cap in regrasp cycles, then a scissor grasp lifts it (live: each action
+    reads the state the previous one produced)."""
+    yield from cap_press_turn(env)
+    if env.task.threaded(env.data):
+        return
+    yield from cap_scissor_lift(env)
 
 
 def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> dict:
@@ -58,11 +52,13 @@ def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> 
             a[:18] = base[:18] + rng.normal(0, 0.02, 18)  # EE near the start pose
             acts.append(a)
     else:
-        _, acts = grasp_actions(env, steps)
+        acts = itertools.islice(scripted_actions(env), steps)
     size = mujoco.mj_stateSize(env.model, STATE)
     states, ctrls, ncon = [], [], []
     t0 = time.perf_counter()
+    n = 0
     for a in acts:
+        n += 1
         s = np.empty(size)
         mujoco.mj_getState(env.model, env.data, s, STATE)
         states.append(s)
@@ -80,8 +76,8 @@ def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> 
     raw_s = time.perf_counter() - t0
     env.close()
     return {
-        "env_steps_per_s": steps / env_s,
-        "raw_steps_per_s": steps / raw_s,
+        "env_steps_per_s": n / env_s,
+        "raw_steps_per_s": n / raw_s,
         "ratio": raw_s / env_s,
         "mean_contacts": float(np.mean(ncon)),
     }
@@ -103,7 +99,7 @@ def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--steps", type=int, default=100)
+    p.add_argument("--steps", type=int, default=300, help="control steps per run")
     p.add_argument("--repeats", type=int, default=3, help="runs per row (median reported)")
     p.add_argument("--no-workers", action="store_true", help="skip the 1-vs-2 process check")
     args = p.parse_args()
@@ -114,7 +110,7 @@ def main() -> None:
     print(
         f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}"
     )
-    for phase in ("random", "grasp"):
+    for phase in ("random", "scripted"):
         for cams in ((), ("ego", "left_wrist", "right_wrist")):
             r = measure_median(cams, phase, args.steps, args.repeats)
             name = "none" if not cams else "3 x 128^2"
