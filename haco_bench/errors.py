@@ -16,3 +16,7 @@ class UnknownTask(HacoError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0]) if self.args else ""
+
+
+class CorruptDataset(HacoError, ValueError):
+    """A dataset on disk that is missing files, unreadable, or inconsistent with its meta."""

@@ -1,0 +1,33 @@
+"""LeRobot-v3-compatible datasets of HACo recordings (DESIGN §7): features, writer, reader.
+
+``build_features(env.observation_space)`` gives the feature dict, ``DatasetWriter`` appends
+episodes atomically (resumable), ``load_dataset`` validates and reads them back; anything
+missing or inconsistent raises :class:`~haco_bench.errors.CorruptDataset` in one line.
+"""
+
+from haco_bench.data.features import (
+    DEFAULT_FEATURES,
+    action_names,
+    build_features,
+    feature_key,
+    state_names,
+    step_frame,
+)
+from haco_bench.data.reader import Dataset, load_dataset
+from haco_bench.data.stats import STAT_NAMES
+from haco_bench.data.writer import DatasetWriter
+from haco_bench.errors import CorruptDataset
+
+__all__ = [
+    "DEFAULT_FEATURES",
+    "STAT_NAMES",
+    "CorruptDataset",
+    "Dataset",
+    "DatasetWriter",
+    "action_names",
+    "build_features",
+    "feature_key",
+    "load_dataset",
+    "state_names",
+    "step_frame",
+]

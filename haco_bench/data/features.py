@@ -1,0 +1,128 @@
+"""LeRobot v3 feature dicts (``meta/info.json`` ``features``) for HACo-Bench recordings.
+
+A feature is ``{"dtype", "shape", "names"}``. Observation keys map to LeRobot keys by
+``"observation." + key.replace("/", ".")`` (``images/ego`` -> ``observation.images.ego``,
+``tactile/wrench`` -> ``observation.tactile.wrench``). Besides the observation a frame
+holds ``action`` (compliant, executed), ``action.nominal`` (the operator's nominal command)
+and ``observation.state_next`` (the state after the step, so ``dq = q_cmp - q_obs`` can be
+formed, DESIGN §6). LeRobot's always-present index columns come last.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from gymnasium import spaces
+
+from haco_bench.control.actions import ACTION_DIM, SLICES
+from haco_bench.sim import constants as C
+
+# LeRobot's always-present features; shape [1] columns are stored as parquet scalars.
+DEFAULT_FEATURES: dict[str, dict[str, Any]] = {
+    "timestamp": {"dtype": "float32", "shape": [1], "names": None},
+    "frame_index": {"dtype": "int64", "shape": [1], "names": None},
+    "episode_index": {"dtype": "int64", "shape": [1], "names": None},
+    "index": {"dtype": "int64", "shape": [1], "names": None},
+    "task_index": {"dtype": "int64", "shape": [1], "names": None},
+}
+IMAGE_NAMES = ["height", "width", "channels"]
+ACTION_KEYS = ("action", "action.nominal")
+STATE_NEXT_KEY = "observation.state_next"
+
+_AXES = {
+    "tactile/wrench": ["pad", "time", "wrench"],  # (10, 9, 6) force N xyz, torque N*m xyz
+    "tactile/deform": ["pad", "x", "y"],  # (10, R, R) mm, x along the pad, y across
+    "torque": ["time", "joint"],  # (9, 44) N*m
+}
+
+
+def action_names() -> list[str]:
+    """The 62 action entry names, in the order of ``control.actions.SLICES``."""
+    names: list[str] = []
+    for part in SLICES:
+        if part.endswith("ee_pos"):
+            names += [f"{part}_{ax}" for ax in "xyz"]
+        elif part.endswith("ee_rot6d"):
+            names += [f"{part}_{i}" for i in range(6)]
+        else:  # "<side>_hand_q"
+            names += [f"{part}_{j}" for j in C.HAND_JOINTS]
+    assert len(names) == ACTION_DIM
+    return names
+
+
+def state_names() -> list[str]:
+    """The 130 state entry names: q (56), qdot (56), EE pos + rot6d per side (18)."""
+    joints = [f"{s}_{j}" for s in C.SIDES for j in (*C.ARM_JOINTS, *C.HAND_JOINTS)]
+    ee = []
+    for s in C.SIDES:
+        ee += [f"{s}_ee_pos_{a}" for a in "xyz"] + [f"{s}_ee_rot6d_{i}" for i in range(6)]
+    return [f"{j}_q" for j in joints] + [f"{j}_qdot" for j in joints] + ee
+
+
+def feature_key(obs_key: str) -> str:
+    """LeRobot key of an observation key: ``images/ego`` -> ``observation.images.ego``."""
+    return "observation." + obs_key.replace("/", ".")
+
+
+def _names(obs_key: str, shape: tuple[int, ...]) -> list[str]:
+    if obs_key == "state" and shape == (130,):
+        return state_names()
+    if obs_key == "masks/tactile" and shape == (len(C.PAD_GEOMS),):
+        return list(C.PAD_GEOMS)
+    if obs_key == "masks/torque" and shape == (len(C.HAND_JOINT_NAMES),):
+        return list(C.HAND_JOINT_NAMES)
+    if obs_key in _AXES and len(shape) == len(_AXES[obs_key]):
+        return list(_AXES[obs_key])
+    if len(shape) == 1:
+        return [f"{obs_key.replace('/', '_')}_{i}" for i in range(shape[0])]
+    return [f"dim_{i}" for i in range(len(shape))]
+
+
+def observation_features(observation_space: spaces.Dict) -> dict[str, dict[str, Any]]:
+    """One feature per observation key; uint8 ``images/*`` boxes become ``image`` features."""
+    out: dict[str, dict[str, Any]] = {}
+    for key, box in observation_space.spaces.items():
+        if not isinstance(box, spaces.Box):
+            raise TypeError(f"observation {key!r} is a {type(box).__name__}, expected a Box")
+        shape = tuple(int(n) for n in box.shape)
+        if key.startswith("images/"):
+            if box.dtype != np.uint8 or len(shape) != 3 or shape[2] != 3:
+                raise TypeError(f"image {key!r} must be (H, W, 3) uint8, got {shape} {box.dtype}")
+            out[feature_key(key)] = {"dtype": "image", "shape": list(shape), "names": IMAGE_NAMES}
+        else:
+            out[feature_key(key)] = {
+                "dtype": np.dtype(box.dtype).name,
+                "shape": list(shape),
+                "names": _names(key, shape),
+            }
+    return out
+
+
+def build_features(observation_space: spaces.Dict) -> dict[str, dict[str, Any]]:
+    """The full feature dict of a HACo recording made from an env's observation space."""
+    feats = observation_features(observation_space)
+    if "observation.state" not in feats:
+        raise KeyError("observation space has no 'state' key; cannot add observation.state_next")
+    state = feats["observation.state"]
+    feats[STATE_NEXT_KEY] = {**state, "names": list(state["names"])}
+    for key in ACTION_KEYS:
+        feats[key] = {"dtype": "float32", "shape": [ACTION_DIM], "names": action_names()}
+    return {**feats, **{k: dict(v) for k, v in DEFAULT_FEATURES.items()}}
+
+
+def step_frame(
+    obs: Mapping[str, np.ndarray],
+    *,
+    action: npt.ArrayLike,
+    action_nominal: npt.ArrayLike,
+    state_next: npt.ArrayLike,
+) -> dict[str, np.ndarray]:
+    """One recorded frame (LeRobot keys) from an observation, both actions and the next state."""
+    frame = {feature_key(k): np.asarray(v) for k, v in obs.items()}
+    frame["action"] = np.asarray(action, dtype=np.float32)
+    frame["action.nominal"] = np.asarray(action_nominal, dtype=np.float32)
+    frame[STATE_NEXT_KEY] = np.asarray(state_next, dtype=np.float32)
+    return frame
