@@ -1,3 +1,5 @@
-"""HACo policy package (haptic encoder, CGM, flow matching): built in a later issue."""
+"""Policies for HACo-Bench: the policy interface and loader (the HACo model comes later)."""
 
-__all__: list[str] = []
+from haco_policy.api import Policy, PolicyLoadError, load_policy
+
+__all__ = ["Policy", "PolicyLoadError", "load_policy"]

@@ -316,6 +316,15 @@ class UnscrewCap(Task):
             (np.array([0.15, 0.0, TABLE_Z + 0.34]), right),
         ]
 
+    def plan(self, env):
+        """The scripted, force-blind operator plan: press-and-turn regrasp cycles until the
+        thread runs out, then a scissor grasp lifts the cap off (haco_bench.expert)."""
+        from haco_bench.expert.motions import cap_press_turn, cap_scissor_lift
+
+        yield from cap_press_turn(env)
+        if not self.threaded(env.unwrapped.data):
+            yield from cap_scissor_lift(env)
+
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         return {
             "bottle_pos": data.xpos[self.bottle].copy(),

@@ -1,0 +1,45 @@
+"""The force-blind scripted operator: runs a task's plan and emits nominal commands.
+
+A plan is a generator of 62-D nominal actions defined in the task module
+(`Task.plan(env)`), reading privileged object state from the env it is bound to, the
+way a teleoperator watches the scene. Its hand targets close *through* objects (as a
+retargeted glove pose does): forces are not looked at. `ScriptedOperator` exposes it as a
+policy; wrapped by `haco_bench.expert.compliance.ComplianceLayer` it becomes the expert.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from haco_bench.expert.motions import hold_action
+
+
+class ScriptedOperator:
+    """`reset()` starts the task's plan; `act(obs)` returns its next nominal action, and
+    holds the last pose once the plan is done."""
+
+    def __init__(self, env) -> None:
+        self.env = env.unwrapped
+        if not hasattr(self.env.task, "plan"):
+            raise TypeError(f"task {self.env.task.name!r} has no scripted plan (Task.plan)")
+        self._plan: Iterator[np.ndarray] | None = None
+        self._last: np.ndarray | None = None
+        self.phase = "idle"
+
+    def reset(self) -> None:
+        self._plan = self.env.task.plan(self.env)
+        self._last = None
+        self.phase = "plan"
+
+    def act(self, obs=None) -> np.ndarray:
+        if self._plan is None:
+            self.reset()
+        try:
+            self._last = np.asarray(next(self._plan), dtype=np.float64)
+        except StopIteration:
+            self.phase = "done"
+            if self._last is None:
+                self._last = hold_action(self.env)
+        return self._last.astype(np.float32)

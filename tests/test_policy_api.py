@@ -1,0 +1,69 @@
+"""haco_policy.api: the policy loader and the scripted operator behind the experts."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import haco_bench  # noqa: F401  (registers HACo/*)
+from haco_policy import Policy, PolicyLoadError, load_policy
+
+
+class _Fake:
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs):
+        return np.zeros(62, dtype=np.float32)
+
+
+def fake_factory():
+    return _Fake()
+
+
+def not_a_policy():
+    return object()
+
+
+@pytest.fixture
+def env():
+    e = gym.make("HACo/UnscrewCap-v0", cameras=())
+    yield e
+    e.close()
+
+
+def test_errors_are_one_line_and_name_the_spec(env):
+    with pytest.raises(PolicyLoadError, match="unknown policy 'nope'"):
+        load_policy("nope", env=env)
+    with pytest.raises(PolicyLoadError, match="pass env="):
+        load_policy("expert")
+    with pytest.raises(PolicyLoadError, match="cannot import policy factory"):
+        load_policy("no_such_module:make")
+    with pytest.raises(PolicyLoadError, match="returned object, not a policy"):
+        load_policy("test_policy_api:not_a_policy")
+
+
+def test_factory_and_random_policies(env):
+    assert isinstance(load_policy("test_policy_api:fake_factory"), Policy)
+    obs, _ = env.reset(seed=0)
+    a, b = load_policy("random", env=env, seed=3), load_policy("random", env=env, seed=3)
+    x, y = a.act(obs), b.act(obs)
+    assert np.array_equal(x, y) and env.action_space.contains(x)
+
+
+def test_experts_run_the_scripted_plan(env):
+    """The nominal operator follows the task plan (the cap turns); the expert's commands
+    differ from the nominal ones once the fingertips press (the compliance layer acts)."""
+    obs, _ = env.reset(seed=1)
+    expert = load_policy("expert", env=env)
+    expert.reset()
+    differ, info = 0, {}
+    for _ in range(120):
+        action = expert.act(obs)
+        differ += not np.allclose(action, expert.last_nominal, atol=1e-6)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert info["failure"] is None and info["task/cap_turns"] > 0.05
+    assert differ > 10
