@@ -1,0 +1,467 @@
+"""`haco-bench collect`: record expert episodes into a LeRobot v3 dataset (DESIGN §6-§7).
+
+What a dataset holds. ``--episodes N`` means N *attempts*: attempt ``i`` (0-based) rolls
+out the expert on seed ``spec.collect_seed_start + i``. Attempts are written in attempt
+order; by default only successful attempts become episodes (a failed one is recorded as
+attempted and dropped), with ``keep_failures`` every attempt is an episode. Because each
+attempt's seed is fixed by its index and every attempt runs in a fresh env, the dataset is
+the same (byte for byte, except the provenance in ``info.json``) whatever the number of
+worker processes.
+
+Parallelism. ``workers`` spawned processes record episodes
+(:func:`haco_bench.expert.recorder.record_episode`); the parent writes them with
+:class:`~haco_bench.data.DatasetWriter` strictly in attempt order, buffering at most
+``2 * workers`` attempts that finished ahead of an earlier one. Workers run single-threaded
+BLAS/OpenMP unless the caller set those variables, and exit on their own when the parent dies.
+
+Resume. Besides the LeRobot files the dataset holds ``meta/collect_state.json`` (an extra
+file LeRobot ignores), rewritten atomically (temp + rename) after every attempt: the
+collection settings and one record per attempt (seed, success, failure, steps, the
+episode index it became or null if dropped). Rerunning the same command after an
+interruption skips the attempts already done; an episode committed just before the crash
+but not yet in the state file is recognised by its seed and not recorded twice. A rerun
+with other settings (task, mode, keep_failures, cameras, image size, max steps) fails with
+a one-line :class:`CollectError`.
+
+Provenance (``info.json`` ``provenance``): git sha and dirty flag of the source checkout
+(null when not run from one), Python / package versions, platform, CPU model, UTC date,
+command line, settings, seed rule and the attempts this run was asked for; a resumed run's
+provenance is appended to ``provenance["resumed"]``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import importlib.metadata
+import json
+import multiprocessing as mp
+import os
+import platform
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from haco_bench.data import layout
+from haco_bench.errors import CorruptDataset, HacoError
+from haco_bench.expert.recorder import MODES, TIMEOUT, env_id_of, record_episode
+from haco_bench.sim import constants as C
+
+ROBOT_TYPE = "haco_bimanual"
+STATE_PATH = "meta/collect_state.json"
+STATE_FORMAT = 1
+LOCK_PATH = "meta/.collect.lock"
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+_VERSIONED = ("haco-bench", "mujoco", "gymnasium", "numpy", "pyarrow", "torch")
+
+Recorder = Callable[..., tuple[list[dict[str, Any]], dict[str, Any]]]
+
+
+class CollectError(HacoError, ValueError):
+    """Bad collect arguments, or an output directory that cannot be resumed with them."""
+
+
+@dataclass(frozen=True)
+class CollectResult:
+    """Totals over the whole dataset after a run (resumed attempts included)."""
+
+    root: Path
+    attempts: int  # attempts done, this run and before
+    successes: int  # successful attempts among them
+    episodes: int  # episodes in the dataset
+    frames: int  # frames in the dataset
+    new_attempts: int  # attempts this run recorded
+    wall_s: float
+
+
+# ----------------------------------------------------------------------------- provenance
+def _git(src: Path) -> dict[str, Any]:
+    """sha and dirty flag of the checkout ``src`` (nulls when it is not a git checkout)."""
+    if not (src / ".git").exists():
+        return {"sha": None, "dirty": None}
+    try:
+        run = lambda *a: subprocess.run(  # noqa: E731
+            ["git", "--no-optional-locks", "-C", str(src), *a],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=True,
+        ).stdout.strip()
+        sha = run("rev-parse", "HEAD")
+        dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return {"sha": None, "dirty": None}
+    return {"sha": sha or None, "dirty": dirty}
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for dist in _VERSIONED:
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def provenance(
+    config: dict[str, Any], *, first: int, episodes: int, workers: int, command: Sequence[str]
+) -> dict[str, Any]:
+    """What made this run's attempts: code, environment, settings, seeds."""
+    import haco_bench
+
+    src = Path(haco_bench.__file__).resolve().parent.parent
+    return {
+        "tool": "haco-bench collect",
+        "git": _git(src),
+        "versions": _versions(),
+        "platform": platform.platform(),
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "command": list(command),
+        "config": config,
+        "seeds": {
+            "rule": "attempt i uses seed seed_start + i",
+            "seed_start": config["seed_start"],
+            "attempts": [first, episodes],
+        },
+        "workers": workers,
+    }
+
+
+# ---------------------------------------------------------------------------- collect state
+def _read_state(root: Path) -> dict[str, Any] | None:
+    path = root / STATE_PATH
+    if not path.is_file():
+        return None
+    try:
+        state = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise CorruptDataset(
+            f"corrupt dataset {root}: {STATE_PATH} is not valid JSON ({err})"
+        ) from None
+    if (
+        not isinstance(state, dict)
+        or state.get("format") != STATE_FORMAT
+        or not isinstance(state.get("config"), dict)
+        or not isinstance(state.get("attempts"), list)
+    ):
+        raise CorruptDataset(
+            f"corrupt dataset {root}: {STATE_PATH} lacks format {STATE_FORMAT}, config or attempts"
+        )
+    for i, a in enumerate(state["attempts"]):
+        if not isinstance(a, dict) or a.get("attempt") != i or "seed" not in a:
+            raise CorruptDataset(
+                f"corrupt dataset {root}: {STATE_PATH} attempt record {i} is {a!r}"
+            )
+    return state
+
+
+def _write_state(root: Path, config: dict[str, Any], attempts: list[dict[str, Any]]) -> None:
+    state = {"format": STATE_FORMAT, "config": config, "attempts": attempts}
+    layout.atomic_write_json(root / STATE_PATH, state)
+
+
+def _check_out(root: Path, config: dict[str, Any]) -> list[dict[str, Any]]:
+    """Attempts already done in ``root`` (empty for a new dataset); CollectError if ``root``
+    is not a collect dataset made with ``config``."""
+    if root.exists() and not root.is_dir():
+        raise CollectError(f"--out {root} exists and is not a directory")
+    state = _read_state(root)
+    if state is None:
+        if (root / layout.INFO_PATH).exists():
+            raise CollectError(
+                f"{root} holds a dataset not written by haco-bench collect (no {STATE_PATH}); "
+                "choose a new --out"
+            )
+        if root.exists() and any(
+            p.is_file() and p.relative_to(root).as_posix() != LOCK_PATH for p in root.rglob("*")
+        ):
+            raise CollectError(f"--out {root} exists and is not empty; choose a new directory")
+        return []
+    for key, want in config.items():
+        have = state["config"].get(key)
+        if have != want:
+            raise CollectError(
+                f"{root} was collected with {key}={have!r}, not {want!r}; rerun with the "
+                "same settings to resume it, or choose a new --out"
+            )
+    return list(state["attempts"])
+
+
+def _reconcile(root: Path, attempts: list[dict[str, Any]], written: dict[int, int | None], seed_start: int) -> list[dict[str, Any]]:  # fmt: skip
+    """The attempt log made consistent with the committed episodes: an episode committed
+    after the last state write (a crash in between) is added as the next attempt."""
+    for i, a in enumerate(attempts):
+        if a["seed"] != seed_start + i:
+            raise CorruptDataset(
+                f"corrupt dataset {root}: attempt {i} has seed {a['seed']}, expected {seed_start + i}"
+            )
+    kept = {a["episode_index"]: a["seed"] for a in attempts if a.get("episode_index") is not None}
+    if list(kept) != list(range(len(kept))) or any(written.get(k) != s for k, s in kept.items()):
+        raise CorruptDataset(
+            f"corrupt dataset {root}: {STATE_PATH} lists episodes {kept} but the dataset "
+            f"holds {written}"
+        )
+    extra = sorted(set(written) - set(kept))
+    if not extra:
+        return attempts
+    k, seed = len(kept), seed_start + len(attempts)
+    if extra != [k] or written[k] != seed:
+        raise CorruptDataset(
+            f"corrupt dataset {root}: episodes {extra} (seeds {[written[e] for e in extra]}) "
+            f"are not in {STATE_PATH}; only episode {k} of seed {seed} could be"
+        )
+    from haco_bench.data import load_dataset
+
+    row = load_dataset(root).episodes.slice(k, 1).to_pylist()[0]
+    return [
+        *attempts,
+        {
+            "attempt": len(attempts),
+            "seed": seed,
+            "success": bool(row["success"]),
+            "failure": row["failure"],
+            "steps": int(row["length"]),
+            "episode_index": k,
+        },
+    ]
+
+
+# -------------------------------------------------------------------------------- workers
+def _init_worker(parent_pid: int) -> None:
+    """Ignore Ctrl-C (the parent handles it) and exit when the parent is gone."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="collect-parent-watch", daemon=True).start()
+
+
+@contextlib.contextmanager
+def _worker_environ() -> Iterator[None]:
+    """Single-threaded numeric libraries in the workers started inside (unless set)."""
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    for k in _THREAD_VARS:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@contextlib.contextmanager
+def _exclusive(root: Path) -> Iterator[None]:
+    """Hold an advisory lock on ``root`` (released by the OS even on kill -9)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no protection against a concurrent collect
+        yield
+        return
+    path = root / LOCK_PATH
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise CollectError(
+                f"another haco-bench collect is writing {root}; wait for it or choose another --out"
+            ) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def _in_order(recorder: Recorder, jobs: Sequence[tuple], workers: int) -> Iterator[Any]:
+    """``recorder(*job)`` of every job, computed by ``workers`` spawned processes, yielded in
+    job order; at most ``2 * workers`` jobs are queued or finished ahead of the one awaited."""
+    if not jobs:
+        return
+    with _worker_environ():
+        pool = mp.get_context("spawn").Pool(
+            workers, initializer=_init_worker, initargs=(os.getpid(),)
+        )
+    try:
+        pending: deque = deque()
+        queue = iter(jobs)
+        for job in queue:
+            pending.append(pool.apply_async(recorder, job))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            result = pending.popleft().get()
+            for job in queue:  # refill the window before the caller writes the result
+                pending.append(pool.apply_async(recorder, job))
+                break
+            yield result
+        pool.close()
+        pool.join()
+    finally:
+        pool.terminate()
+
+
+def _positive(name: str, value: Any, allow_none: bool = False) -> None:
+    if allow_none and value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise CollectError(f"{name} must be a positive integer, got {value!r}")
+
+
+# -------------------------------------------------------------------------------- collect
+def collect(
+    task: str,
+    episodes: int,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    mode: str = "expert",
+    keep_failures: bool = False,
+    images: bool = True,
+    image_size: int = 128,
+    max_steps: int | None = None,
+    progress: bool = True,
+    command: Sequence[str] | None = None,
+    recorder: Recorder = record_episode,
+) -> CollectResult:
+    """Make (or resume) the dataset at ``out`` with ``episodes`` attempts of ``task``.
+
+    ``task`` is a task name or id (``unscrew_cap``, ``UnscrewCap-v0``); ``images=False`` records no
+    camera; ``max_steps`` caps the episode length (default: the spec's
+    ``max_episode_steps``). ``recorder`` must be a picklable top-level function with
+    :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook).
+    """
+    from tqdm import tqdm
+
+    from haco_bench.data import DatasetWriter, build_features
+    from haco_bench.envs.base import HACoEnv
+
+    t0 = time.perf_counter()
+    _positive("--episodes", episodes)
+    _positive("--workers", workers)
+    _positive("--image-size", image_size)
+    _positive("--max-steps", max_steps, allow_none=True)
+    if mode not in MODES:
+        raise CollectError(f"--mode must be one of {list(MODES)}, got {mode!r}")
+    from haco_bench.cli import _resolve_task
+
+    task = _resolve_task(task)
+    env_id = env_id_of(task)
+    root = Path(out)
+    cameras = tuple(C.CAMERAS) if images else ()
+    env = HACoEnv(task=task, cameras=cameras, image_size=image_size)
+    spec, features = env.task.spec, build_features(env.observation_space)
+    env.close()
+    config = {
+        "task": env_id,
+        "mode": mode,
+        "keep_failures": bool(keep_failures),
+        "cameras": list(cameras),
+        "image_size": image_size if cameras else None,
+        "max_steps": max_steps or spec.max_episode_steps,
+        "seed_start": spec.collect_seed_start,
+    }
+    _check_out(root, config)  # read-only: refuse before creating anything
+    root.mkdir(parents=True, exist_ok=True)
+    with _exclusive(root):
+        attempts = _check_out(root, config)  # again, now that no other collect can write
+        _write_state(root, config, attempts)  # first: marks the directory as a collect dataset
+        first = len(attempts)
+        writer = DatasetWriter(
+            root,
+            features,
+            fps=spec.control_hz,
+            robot_type=ROBOT_TYPE,
+            task_strings=[spec.instruction],
+            provenance=provenance(
+                config,
+                first=first,
+                episodes=episodes,
+                workers=workers,
+                command=sys.argv if command is None else command,
+            ),
+        )
+        attempts = _reconcile(root, attempts, writer.existing_episodes(), spec.collect_seed_start)
+        _write_state(root, config, attempts)
+        done_before = len(attempts)
+        successes = sum(bool(a["success"]) for a in attempts)
+        jobs = [
+            (task, spec.collect_seed_start + i, mode, cameras, image_size, config["max_steps"])
+            for i in range(done_before, episodes)
+        ]
+        with contextlib.ExitStack() as stack:
+            bar = stack.enter_context(
+                tqdm(
+                    total=max(episodes, len(attempts)),
+                    initial=len(attempts),
+                    desc=f"collect {env_id.removeprefix('HACo/')}",
+                    unit="ep",
+                    disable=not progress,
+                    dynamic_ncols=True,
+                )
+            )
+            bar.set_postfix_str(f"ok={successes}/{len(attempts)}")
+            results = stack.enter_context(contextlib.closing(_in_order(recorder, jobs, workers)))
+            for i, (frames, meta) in enumerate(results, done_before):
+                if int(meta["seed"]) != spec.collect_seed_start + i:
+                    raise RuntimeError(f"recorder returned seed {meta['seed']} for attempt {i}")
+                success = bool(meta["success"])
+                failure = None if success else str(meta.get("failure") or TIMEOUT)
+                index = None
+                if success or keep_failures:
+                    index = writer.add_episode(
+                        frames,
+                        seed=meta["seed"],
+                        success=success,
+                        failure=failure,
+                        task=spec.instruction,
+                    )
+                attempts.append(
+                    {
+                        "attempt": i,
+                        "seed": int(meta["seed"]),
+                        "success": success,
+                        "failure": failure,
+                        "steps": int(meta["steps"]),
+                        "episode_index": index,
+                    }
+                )
+                _write_state(root, config, attempts)
+                successes += success
+                bar.set_postfix_str(f"ok={successes}/{len(attempts)}", refresh=False)
+                bar.update(1)
+        return CollectResult(
+            root=root,
+            attempts=len(attempts),
+            successes=successes,
+            episodes=writer.num_episodes,
+            frames=writer.num_frames,
+            new_attempts=len(attempts) - done_before,
+            wall_s=time.perf_counter() - t0,
+        )
