@@ -58,6 +58,13 @@ class CompliantExpert:
         from haco_bench.expert.operator import ScriptedOperator
 
         self.operator = ScriptedOperator(env)
+        if params is None:  # the task's own gains (`[compliance]` in its TOML)
+            import dataclasses
+
+            from haco_bench.expert.compliance import ComplianceParams
+
+            table = getattr(env.unwrapped.task.spec, "compliance", None)
+            params = ComplianceParams(**dataclasses.asdict(table)) if table else None
         self.layer = ComplianceLayer(env.unwrapped, params)
         self.last_nominal: np.ndarray | None = None
 

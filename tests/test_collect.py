@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+import haco_bench
 from conftest import REPO, subprocess_env
 
 from haco_bench.cli import main
@@ -238,7 +240,8 @@ def test_bad_input_is_a_one_line_error(base, tmp_path, capsys):
     assert "keep_failures=True, not False" in _error(capsys, *ok[:-1], *short)
     assert "cameras=" in _error(capsys, *ok, *short, "--no-images")
     assert "image_size=32, not 64" in _error(capsys, *ok, "--max-steps", "30", "--image-size", "64")
-    assert "max_steps=30, not 600" in _error(capsys, *ok, "--image-size", "32")
+    limit = haco_bench.registered_tasks()["HACo/UnscrewCap-v0"]["max_episode_steps"]
+    assert f"max_steps=30, not {limit}" in _error(capsys, *ok, "--image-size", "32")
     foreign = tmp_path / "foreign"
     shutil.copytree(base, foreign)
     (foreign / STATE_PATH).unlink()

@@ -140,7 +140,8 @@ def cap_press_turn(
             return
         yield from move(4, sweep_rad, clearance_m)
         state["top"] = d.xpos[task.cap] + [0.0, 0.0, 0.004]  # follow the rising cap
-        yield from move(n_turn // 2, 0.0, clearance_m)
+        yield from move(n_turn, 0.0, clearance_m)  # back at the same speed: the IK keeps up
+        yield from move(4, 0.0, clearance_m)  # settle over the cap before pressing again
         yield from move(4, 0.0, -depth_m)
 
 

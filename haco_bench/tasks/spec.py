@@ -13,6 +13,23 @@ from haco_bench.paths import tasks_dir
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class ComplianceSpec:
+    """The task's regulation-layer gains (`[compliance]` table), the scalar fields of
+    `haco_bench.expert.compliance.ComplianceParams` (validated there)."""
+
+    mass_kg: float
+    damping_ns_per_m: float
+    stiffness_n_per_m: float
+    deadband_n: float
+    max_offset_m: float
+    force_limit_n: float
+    pad_stiffness_n_per_m: float
+    lambda_reg: float
+    lambda_smooth: float
+    max_step_rad: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class TaskSpec:
     """Fields every task has. Seeds: episode i of a collection uses collect_seed_start + i;
     evaluation uses eval_seed_start + i for i < eval_seed_count (ranges are disjoint)."""

@@ -22,7 +22,7 @@ import numpy as np
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus
-from haco_bench.tasks.spec import TaskSpec
+from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
 # Thread and cap weld: near-hard (impedance 0.999+) and fast (2 timesteps). MuJoCo's soft
@@ -77,12 +77,24 @@ class Randomization:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Plan:
+    """The force-blind operator's plan: how far its poses go through the cap."""
+
+    press_depth_m: float  # fingertip target below the cap top while turning
+    sweep_rad: float  # wrist turn per regrasp cycle
+    speed_rad_s: float
+    squeeze_rad: float  # scissor adduction past closed while lifting
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class UnscrewCapSpec(TaskSpec):
     bottle: Bottle
     cap: Cap
     thread: Thread
     limits: Limits
     randomization: Randomization
+    plan: Plan
+    compliance: ComplianceSpec
 
 
 def _yaw_quat(yaw: float) -> np.ndarray:
@@ -321,9 +333,12 @@ class UnscrewCap(Task):
         thread runs out, then a scissor grasp lifts the cap off (haco_bench.expert)."""
         from haco_bench.expert.motions import cap_press_turn, cap_scissor_lift
 
-        yield from cap_press_turn(env)
+        p = self.spec.plan
+        yield from cap_press_turn(
+            env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s
+        )
         if not self.threaded(env.unwrapped.data):
-            yield from cap_scissor_lift(env)
+            yield from cap_scissor_lift(env, squeeze_rad=p.squeeze_rad)
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         return {
