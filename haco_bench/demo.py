@@ -1,10 +1,10 @@
-"""`haco-bench demo`: UnscrewCap with the scripted motion primitives.
+"""`haco-bench demo`: UnscrewCap solved by the compliance-regulated scripted expert.
 
-Until the bundled HACo policy exists (a later issue) the demo drives the right hand with
-`haco_bench.expert.cap_press_turn` (force-blind regrasp cycles that turn the cap by
-fingertip friction) and then `cap_scissor_lift` (the cap taken between the index and
-middle fingertips and lifted off), and writes the three-view mosaic, an animated GIF of
-the episode, and a JSON summary with the outcome, fingertip forces and thread state.
+Until the bundled HACo policy exists (a later issue) the demo runs `expert`: the task's
+force-blind plan (press-and-turn regrasp cycles, then a scissor lift; its poses go
+through the cap) regulated by the compliance layer (arm admittance + fingertip-force
+QP). It writes the three-view mosaic, an animated GIF of the episode, and a JSON summary
+with the outcome, fingertip forces and thread state.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ def run_demo(out: str = "demo_out", seed: int = 1, frame_every: int = 4) -> int:
     from tqdm import tqdm
 
     import haco_bench
-    from haco_bench.expert import cap_press_turn, cap_scissor_lift
+    from haco_policy import load_policy
 
     gym.register_envs(haco_bench)
     out_dir = Path(out)
@@ -32,21 +32,19 @@ def run_demo(out: str = "demo_out", seed: int = 1, frame_every: int = 4) -> int:
     print(f"HACo/UnscrewCap-v0 (seed {seed}): {info['instruction']}")
     frames = [env.render()]
     iio.imwrite(out_dir / "scene.png", frames[0])
-    forces, steps, done = [], 0, False
+    policy = load_policy("expert", env=env)
+    policy.reset()
+    forces, steps = [], 0
     t0 = time.perf_counter()
-    with tqdm(desc="unscrew + lift", unit="step") as bar:
-        for phase in (cap_press_turn, cap_scissor_lift):
-            for action in phase(env):
-                obs, reward, terminated, truncated, info = env.step(action)
-                steps += 1
-                bar.update()
-                forces.append(info["fingertip_force"])
-                if steps % frame_every == 0:
-                    frames.append(env.render())
-                if terminated or truncated:
-                    done = True
-                    break
-            if done or not info["task/released"]:
+    with tqdm(desc="expert", unit="step") as bar:
+        while True:
+            obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+            steps += 1
+            bar.update()
+            forces.append(info["fingertip_force"])
+            if steps % frame_every == 0:
+                frames.append(env.render())
+            if terminated or truncated:
                 break
     wall = time.perf_counter() - t0
     frames.append(env.render())
@@ -68,7 +66,7 @@ def run_demo(out: str = "demo_out", seed: int = 1, frame_every: int = 4) -> int:
         if active.size
         else 0.0,
         "peak_fingertip_force_n": round(float(forces.max()), 2),
-        "note": "scripted force-blind primitives, not the compliance-regulated expert (issue 3)",
+        "policy": "expert (scripted plan + compliance layer)",
     }
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary, indent=2))

@@ -76,7 +76,7 @@ def cap_scissor_lift(
         psi_rad = float(np.arctan2(x[1], x[0]))
     rot = _rz(psi_rad) @ FINGERS_DOWN
     a[12:18] = mat_to_rot6d(rot)
-    mid = d.xpos[task.cap] + [0.0, 0.0, -0.004]  # skirt mid-height
+    mid = d.xpos[task.cap] + [0.0, 0.0, -0.002]  # upper skirt: the pads clear the neck
 
     def ee(h: float) -> np.ndarray:
         return mid + [0.0, 0.0, h] + rot @ (np.asarray(EE_POS) - SCISSOR_POINT)
