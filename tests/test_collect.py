@@ -15,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-import haco_bench
 from conftest import REPO, subprocess_env
 
+import haco_bench
 from haco_bench.cli import main
 from haco_bench.collect import LOCK_PATH, STATE_PATH, collect
 from haco_bench.data import load_dataset

@@ -145,6 +145,48 @@ def cap_press_turn(
         yield from move(4, 0.0, -depth_m)
 
 
+# Left hand bracing the bottle from +y: palm down, fingers pointing at the bottle axis
+# (-y), thumb toward -x; the index and middle pads press on the wall's top ring, below
+# the right hand's working space.
+BRACE_ROT = np.column_stack([(0, 0, -1), (1, 0, 0), (0, -1, 0)]).astype(float)
+BRACE_POINT = np.array([0.008, -0.02, 0.188])  # under the left index/middle pads
+
+
+def bottle_brace(
+    env, *, depth_m: float = 0.012, radius_m: float = 0.027, steps: int = 30
+) -> Iterator[np.ndarray]:
+    """Actions that bring the left fingertips down on the bottle's wall-top ring
+    `radius_m` from the axis on the +y side and press `depth_m` into it (a force-blind
+    pose: it goes through the wall). The right hand holds its pose."""
+    base = env.unwrapped
+    task, d = base.task, base.data
+    a = hold_action(env)
+    top_ring = d.xpos[task.bottle] + [0.0, radius_m, task.spec.bottle.half_height_m]
+    touch = top_ring + [0.0, 0.0, -depth_m] + BRACE_ROT @ (np.asarray(EE_POS) - BRACE_POINT)
+    approach = touch + [0.0, 0.04, 0.04]
+    q = press_hand_q()
+    q[[8, 12]] = 0.0  # straight distal joints: the pads face down
+    p0, q0 = a[0:3].copy(), a[18:40].copy()
+    a[3:9] = mat_to_rot6d(BRACE_ROT)
+    two_thirds = 2 * steps // 3
+    for i in range(1, two_thirds + 1):
+        a[0:3] = p0 + (approach - p0) * i / two_thirds
+        a[18:40] = q0 + (q - q0) * i / two_thirds
+        yield a.copy()
+    rest = steps - two_thirds
+    for i in range(1, rest + 1):
+        a[0:3] = approach + (touch - approach) * i / rest
+        yield a.copy()
+
+
+def with_left(actions: Iterator[np.ndarray], left: np.ndarray) -> Iterator[np.ndarray]:
+    """`actions` with the left arm and hand commands replaced by those of `left`."""
+    for a in actions:
+        a = a.copy()
+        a[0:9], a[18:40] = left[0:9], left[18:40]
+        yield a
+
+
 # Left hand wrapping the bottle from +y: palm normal -y, fingers pointing back (-x),
 # thumb down (thumb up would reach the cap and the right hand).
 WRAP_ROT = np.column_stack([(0, -1, 0), (0, 0, 1), (-1, 0, 0)]).astype(float)

@@ -84,6 +84,8 @@ class Plan:
     sweep_rad: float  # wrist turn per regrasp cycle
     speed_rad_s: float
     squeeze_rad: float  # scissor adduction past closed while lifting
+    brace_depth_m: float  # left fingertip target below the bottle's wall-top ring
+    brace_radius_m: float  # where on the ring, from the axis
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -329,16 +331,26 @@ class UnscrewCap(Task):
         ]
 
     def plan(self, env):
-        """The scripted, force-blind operator plan: press-and-turn regrasp cycles until the
-        thread runs out, then a scissor grasp lifts the cap off (haco_bench.expert)."""
-        from haco_bench.expert.motions import cap_press_turn, cap_scissor_lift
+        """The scripted, force-blind operator plan: the left fingertips brace the bottle on
+        its wall-top ring; the right hand turns the cap in press-and-turn regrasp cycles
+        until the thread runs out, then lifts it off in a scissor grasp (haco_bench.expert)."""
+        from haco_bench.expert.motions import (
+            bottle_brace,
+            cap_press_turn,
+            cap_scissor_lift,
+            with_left,
+        )
 
         p = self.spec.plan
-        yield from cap_press_turn(
+        left = None
+        for left in bottle_brace(env, depth_m=p.brace_depth_m, radius_m=p.brace_radius_m):
+            yield left
+        turn = cap_press_turn(
             env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s
         )
+        yield from with_left(turn, left)
         if not self.threaded(env.unwrapped.data):
-            yield from cap_scissor_lift(env, squeeze_rad=p.squeeze_rad)
+            yield from with_left(cap_scissor_lift(env, squeeze_rad=p.squeeze_rad), left)
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         return {
