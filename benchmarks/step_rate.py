@@ -1,7 +1,8 @@
 """Env steps/s of HACo/UnscrewCap-v0 next to the raw physics rate of the same model.
 
-For each phase (random actions near the start pose; the scripted press-turn-lift episode
-of `make demo`, with the fingertips in contact) the env is stepped and the MuJoCo state
+For each phase (random actions near the start pose; the scripted press-turn-lift
+primitives of `haco_bench.expert` at their default, gentle settings, fingertips in
+contact) the env is stepped and the MuJoCo state
 at each control step is recorded; the raw reference replays `mj_step` × substeps from
 the same states with the same controls on the same compiled model, so the ratio
 isolates what the env adds (IK, sensing, task checks, rendering).
@@ -30,9 +31,9 @@ STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 def scripted_actions(env: HACoEnv) -> Iterator[np.ndarray]:
-    """The scripted UnscrewCap episode of `make demo`: the right fingertips press and
-    turn the cap in regrasp cycles, then a scissor grasp lifts it (live: each action
-    reads the state the previous one produced)."""
+    """A scripted UnscrewCap episode: the right fingertips press and turn the cap in
+    regrasp cycles, then a scissor grasp lifts it (live: each action reads the state the
+    previous one produced)."""
     yield from cap_press_turn(env)
     if env.task.threaded(env.data):
         return
