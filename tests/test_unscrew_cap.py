@@ -9,9 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from haco_bench.control import mat_to_rot6d
 from haco_bench.envs.base import HACoEnv
-from haco_bench.expert import bottle_wrap, cap_press_turn, cap_scissor_lift
+from haco_bench.expert import bottle_wrap, cap_press_turn, cap_scissor_lift, hold_action
 
 
 @pytest.fixture
@@ -20,18 +19,6 @@ def env():
     e.reset(seed=0)
     yield e
     e.close()
-
-
-def hold_action(env: HACoEnv) -> np.ndarray:
-    """The action that keeps both EE poses and the hands where they are."""
-    d = env.data
-    a = np.zeros(62)
-    for k, s in enumerate(env._ee_sites):
-        o = 9 * k
-        a[o : o + 3] = d.site_xpos[s]
-        a[o + 3 : o + 9] = mat_to_rot6d(d.site_xmat[s])
-    a[18:] = d.qpos[env._q_hand]
-    return a
 
 
 def run(env, action, steps, on_step=None):

@@ -164,8 +164,7 @@ def bottle_brace(
     top_ring = d.xpos[task.bottle] + [0.0, radius_m, task.spec.bottle.half_height_m]
     touch = top_ring + [0.0, 0.0, -depth_m] + BRACE_ROT @ (np.asarray(EE_POS) - BRACE_POINT)
     approach = touch + [0.0, 0.04, 0.04]
-    q = press_hand_q()
-    q[[8, 12]] = 0.0  # straight distal joints: the pads face down
+    q = scissor_hand_q(0.0)  # index and middle straight and together: the pads face down
     p0, q0 = a[0:3].copy(), a[18:40].copy()
     a[3:9] = mat_to_rot6d(BRACE_ROT)
     two_thirds = 2 * steps // 3
