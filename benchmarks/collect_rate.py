@@ -17,7 +17,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from haco_bench.collect import collect, cpu_model  # noqa: E402
+from haco_bench.collect import collect  # noqa: E402
+from haco_bench.provenance import cpu_model  # noqa: E402
 
 
 def main() -> None:

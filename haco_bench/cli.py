@@ -1,8 +1,9 @@
-"""`haco-bench` command line: list-envs, view, demo, collect."""
+"""`haco-bench` command line: list-envs, view, demo, collect, evaluate, leaderboard."""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -72,6 +73,73 @@ def _collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _default_out(policy: str, task: str) -> str:
+    from haco_bench.eval.runner import policy_name
+
+    safe = lambda x: "".join(c if c.isalnum() or c in "-_." else "_" for c in x)  # noqa: E731
+    return f"eval_out/{safe(policy_name(policy))}__{safe(task.replace('HACo/', ''))}.json"
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from haco_bench.eval import evaluate
+    from haco_bench.eval.report import format_table
+
+    out = args.out or _default_out(args.policy, args.task)
+    command = ["haco-bench", "evaluate", "--policy", args.policy, "--task", args.task]
+    command += ["--episodes", str(args.episodes), "--workers", str(args.workers), "--out", out]
+    command += [] if args.seed is None else ["--seed", str(args.seed)]
+    command += ["--video", str(args.video)] * bool(args.video) + ["--plots"] * args.plots
+    command += [] if args.device == "cpu" else ["--device", args.device]
+    command += [] if args.backend == "process" else ["--backend", args.backend]
+    command += [] if args.images is None else ["--images" if args.images else "--no-images"]
+    command += [] if args.max_steps is None else ["--max-steps", str(args.max_steps)]
+    command += [] if args.name is None else ["--name", args.name]
+    try:
+        result = evaluate(
+            args.policy,
+            args.task,
+            episodes=args.episodes,
+            seed=args.seed,
+            workers=args.workers,
+            out=out,
+            video=args.video,
+            plots=args.plots,
+            device=args.device,
+            backend=args.backend,
+            images=args.images,
+            image_size=args.image_size,
+            max_steps=args.max_steps,
+            name=args.name,
+            progress=not args.no_progress,
+            command=command,
+        )
+    except KeyboardInterrupt:
+        print("haco-bench: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    print(format_table(result))
+    print(f"wrote {out} ({result['provenance']['wall_s']:.0f} s)")
+    return 0
+
+
+def _leaderboard(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from haco_bench.eval import leaderboard
+
+    root = Path(args.dir) if args.dir else leaderboard.default_dir()
+    results, page = root / "results", root / "README.md"
+    text = leaderboard.render(results)
+    if args.check:
+        if not page.is_file() or page.read_text() != text:
+            print(f"haco-bench: {page} is out of date; run haco-bench leaderboard", file=sys.stderr)
+            return 1
+        print(f"{page} is up to date with {results}")
+        return 0
+    leaderboard.write(results, page)
+    print(f"wrote {page} from {len(list(results.glob('*.json')))} result files in {results}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="haco-bench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -103,6 +171,48 @@ def main(argv: list[str] | None = None) -> int:
                    help="cap on steps per episode (default: the task's max_episode_steps)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
+    p = sub.add_parser(
+        "evaluate",
+        help="evaluate a policy on fixed eval seeds; writes a result JSON and prints a table",
+        description="Evaluate a policy on N episodes per task (seed eval_seed_start + i of "
+        "each task spec, or --seed + i), in parallel worker processes; results are the same "
+        "whatever --workers. Writes the result JSON (schema haco-bench/eval-result v1) and "
+        "artifacts next to it; rerun the same command to resume an interrupted run.",
+    )
+    p.add_argument("--policy", required=True,
+                   help="checkpoint directory, expert, expert-nominal, random, or module:factory")  # fmt: skip
+    p.add_argument("--task", default="all", help="task id, comma-separated ids, or all (default)")
+    p.add_argument("--episodes", type=int, default=20, help="episodes per task (default 20)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="first seed (default: each task's eval_seed_start)")  # fmt: skip
+    p.add_argument("--workers", type=int, default=min(os.cpu_count() or 1, 8),
+                   help="worker processes (default: CPU count, at most 8)")  # fmt: skip
+    p.add_argument("--out", default=None,
+                   help="result JSON (default eval_out/<policy>__<task>.json)")  # fmt: skip
+    p.add_argument("--video", type=int, default=0, metavar="K",
+                   help="write mp4s of the first K episodes of each task")  # fmt: skip
+    p.add_argument("--plots", action="store_true", help="write a force/torque PNG per episode")
+    p.add_argument("--device", default="cpu", help="cpu (default) or cuda, for learned policies")
+    p.add_argument("--backend", choices=["process", "ray"], default="process",
+                   help="worker processes (default) or Ray tasks (optional ray extra)")  # fmt: skip
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--images", dest="images", action="store_true", default=None,
+                   help="cameras on (default for checkpoints and factories)")  # fmt: skip
+    g.add_argument("--no-images", dest="images", action="store_false",
+                   help="cameras off (default for expert, expert-nominal, random)")  # fmt: skip
+    p.add_argument("--image-size", type=int, default=128, help="camera image side (px)")
+    p.add_argument("--max-steps", type=int, default=None, help="cap on steps per episode")
+    p.add_argument("--name", default=None, help="policy name in tables (default: the spec)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_evaluate)
+    p = sub.add_parser(
+        "leaderboard",
+        help="regenerate leaderboards/README.md from leaderboards/results/*.json",
+    )
+    p.add_argument("--dir", default=None, help="leaderboard directory (default: leaderboards/)")
+    p.add_argument("--check", action="store_true",
+                   help="exit 1 if README.md differs from what the results give")  # fmt: skip
+    p.set_defaults(func=_leaderboard)
     args = parser.parse_args(argv)
     from haco_bench.errors import HacoError
 

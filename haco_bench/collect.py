@@ -8,7 +8,7 @@ attempt's seed is fixed by its index and every attempt runs in a fresh env, the 
 the same (byte for byte, except the provenance in ``info.json``) whatever the number of
 worker processes.
 
-Parallelism. ``workers`` spawned processes record episodes
+Parallelism. ``workers`` spawned processes (:mod:`haco_bench.parallel`) record episodes
 (:func:`haco_bench.expert.recorder.record_episode`); the parent writes them with
 :class:`~haco_bench.data.DatasetWriter` strictly in attempt order, buffering at most
 ``2 * workers`` attempts that finished ahead of an earlier one. Workers run single-threaded
@@ -32,34 +32,25 @@ provenance is appended to ``provenance["resumed"]``.
 from __future__ import annotations
 
 import contextlib
-import datetime
-import importlib.metadata
 import json
-import multiprocessing as mp
-import os
-import platform
-import signal
-import subprocess
 import sys
-import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from haco_bench import provenance as _provenance
 from haco_bench.data import layout
 from haco_bench.errors import CorruptDataset, HacoError
 from haco_bench.expert.recorder import MODES, TIMEOUT, env_id_of, record_episode
+from haco_bench.parallel import in_order
 from haco_bench.sim import constants as C
 
 ROBOT_TYPE = "haco_bimanual"
 STATE_PATH = "meta/collect_state.json"
 STATE_FORMAT = 1
 LOCK_PATH = "meta/.collect.lock"
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
-_VERSIONED = ("haco-bench", "mujoco", "gymnasium", "numpy", "pyarrow", "torch")
 
 Recorder = Callable[..., tuple[list[dict[str, Any]], dict[str, Any]]]
 
@@ -82,61 +73,12 @@ class CollectResult:
 
 
 # ----------------------------------------------------------------------------- provenance
-def _git(src: Path) -> dict[str, Any]:
-    """sha and dirty flag of the checkout ``src`` (nulls when it is not a git checkout)."""
-    if not (src / ".git").exists():
-        return {"sha": None, "dirty": None}
-    try:
-        run = lambda *a: subprocess.run(  # noqa: E731
-            ["git", "--no-optional-locks", "-C", str(src), *a],
-            capture_output=True,
-            text=True,
-            timeout=20,
-            check=True,
-        ).stdout.strip()
-        sha = run("rev-parse", "HEAD")
-        dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
-    except (OSError, subprocess.SubprocessError):
-        return {"sha": None, "dirty": None}
-    return {"sha": sha or None, "dirty": dirty}
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _versions() -> dict[str, str | None]:
-    out: dict[str, str | None] = {"python": platform.python_version()}
-    for dist in _VERSIONED:
-        try:
-            out[dist] = importlib.metadata.version(dist)
-        except importlib.metadata.PackageNotFoundError:
-            out[dist] = None
-    return out
-
-
 def provenance(
     config: dict[str, Any], *, first: int, episodes: int, workers: int, command: Sequence[str]
 ) -> dict[str, Any]:
     """What made this run's attempts: code, environment, settings, seeds."""
-    import haco_bench
-
-    src = Path(haco_bench.__file__).resolve().parent.parent
     return {
-        "tool": "haco-bench collect",
-        "git": _git(src),
-        "versions": _versions(),
-        "platform": platform.platform(),
-        "cpu": cpu_model(),
-        "cpu_count": os.cpu_count(),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": list(command),
+        **_provenance.base("haco-bench collect", list(command)),
         "config": config,
         "seeds": {
             "rule": "attempt i uses seed seed_start + i",
@@ -246,36 +188,7 @@ def _reconcile(root: Path, attempts: list[dict[str, Any]], written: dict[int, in
     ]
 
 
-# -------------------------------------------------------------------------------- workers
-def _init_worker(parent_pid: int) -> None:
-    """Ignore Ctrl-C (the parent handles it) and exit when the parent is gone."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    def watch() -> None:
-        while True:
-            time.sleep(0.5)
-            if os.getppid() != parent_pid:
-                os._exit(1)
-
-    threading.Thread(target=watch, name="collect-parent-watch", daemon=True).start()
-
-
-@contextlib.contextmanager
-def _worker_environ() -> Iterator[None]:
-    """Single-threaded numeric libraries in the workers started inside (unless set)."""
-    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-    for k in _THREAD_VARS:
-        os.environ.setdefault(k, "1")
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
+# ---------------------------------------------------------------------------------- lock
 @contextlib.contextmanager
 def _exclusive(root: Path) -> Iterator[None]:
     """Hold an advisory lock on ``root`` (released by the OS even on kill -9)."""
@@ -297,34 +210,6 @@ def _exclusive(root: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
-
-
-def _in_order(recorder: Recorder, jobs: Sequence[tuple], workers: int) -> Iterator[Any]:
-    """``recorder(*job)`` of every job, computed by ``workers`` spawned processes, yielded in
-    job order; at most ``2 * workers`` jobs are queued or finished ahead of the one awaited."""
-    if not jobs:
-        return
-    with _worker_environ():
-        pool = mp.get_context("spawn").Pool(
-            workers, initializer=_init_worker, initargs=(os.getpid(),)
-        )
-    try:
-        pending: deque = deque()
-        queue = iter(jobs)
-        for job in queue:
-            pending.append(pool.apply_async(recorder, job))
-            if len(pending) >= 2 * workers:
-                break
-        while pending:
-            result = pending.popleft().get()
-            for job in queue:  # refill the window before the caller writes the result
-                pending.append(pool.apply_async(recorder, job))
-                break
-            yield result
-        pool.close()
-        pool.join()
-    finally:
-        pool.terminate()
 
 
 def _positive(name: str, value: Any, allow_none: bool = False) -> None:
@@ -427,7 +312,7 @@ def collect(
                 )
             )
             bar.set_postfix_str(f"ok={successes}/{len(attempts)}")
-            results = stack.enter_context(contextlib.closing(_in_order(recorder, jobs, workers)))
+            results = stack.enter_context(contextlib.closing(in_order(recorder, jobs, workers)))
             for i, (frames, meta) in enumerate(results, done_before):
                 if int(meta["seed"]) != spec.collect_seed_start + i:
                     raise RuntimeError(f"recorder returned seed {meta['seed']} for attempt {i}")

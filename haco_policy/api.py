@@ -7,13 +7,24 @@ A policy has `reset()` and `act(obs) -> action (62,)`; chunked policies also hav
   privileged object state and the sensed forces from the env it is bound to);
 * ``"expert-nominal"``: the same operator, its nominal commands executed unregulated;
 * ``"random"``: uniform actions in the action box (seeded);
-* ``"module:factory"``: any callable returning an object with `reset` and `act`.
-Checkpoint directories come with the HACo policy (a later issue).
+* ``"module:factory"``: any callable returning an object with `reset` and `act`; it
+  is called with those of ``observation_space``, ``action_space`` and ``device`` that its
+  signature names (all of them if it takes ``**kwargs``), so an external policy gets
+  observations only, never the env;
+* a checkpoint directory: ``config.json`` (its ``"policy"`` key picks the loader in
+  ``CHECKPOINT_LOADERS``) and ``model.safetensors``, normalisation stats inside.
+
+`policy_checksum(spec)` fingerprints what a spec runs (checkpoint files, or the source
+files of a built-in or factory policy) for result provenance.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import inspect
+import json
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -93,6 +104,78 @@ class RandomPolicy:
         return self.rng.uniform(lo, hi).astype(np.float32)
 
 
+CHECKPOINT_FILES = ("config.json", "model.safetensors")
+# config.json "policy" -> "module:function(dir, device) -> Policy"
+CHECKPOINT_LOADERS = {"haco": "haco_policy.haco.checkpoint:load"}
+FACTORY_KWARGS = ("observation_space", "action_space", "device")
+
+
+def _is_path(spec: str) -> bool:
+    return Path(spec).exists() or "/" in spec or spec.startswith(".")
+
+
+def checkpoint_config(path: str | Path) -> dict:
+    """``config.json`` of a checkpoint directory, checked to be loadable (PolicyLoadError)."""
+    root = Path(path)
+    if not root.is_dir():
+        raise PolicyLoadError(f"no checkpoint directory {str(root)!r}")
+    missing = [f for f in CHECKPOINT_FILES if not (root / f).is_file()]
+    if missing:
+        raise PolicyLoadError(f"checkpoint {root} lacks {', '.join(missing)}")
+    try:
+        config = json.loads((root / "config.json").read_text())
+    except (OSError, ValueError) as err:
+        line = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise PolicyLoadError(
+            f"checkpoint {root}: config.json is not valid JSON ({line})"
+        ) from None
+    if not isinstance(config, dict) or config.get("policy") not in CHECKPOINT_LOADERS:
+        kind = config.get("policy") if isinstance(config, dict) else None
+        raise PolicyLoadError(
+            f"checkpoint {root}: config.json names policy {kind!r}; known: {sorted(CHECKPOINT_LOADERS)}"
+        )
+    return config
+
+
+def _import(target: str, spec: str):
+    module, _, name = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise PolicyLoadError(f"cannot import policy factory {spec!r}: {err}") from None
+
+
+def _factory_kwargs(factory, offered: dict) -> dict:
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):  # builtins without a signature: call with nothing
+        return {}
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return offered
+    return {k: v for k, v in offered.items() if k in params}
+
+
+def policy_checksum(spec: str) -> str:
+    """sha256 of what ``spec`` runs: a checkpoint's files, else the defining source files."""
+    h = hashlib.sha256()
+    if _is_path(spec) and Path(spec).is_dir():
+        for f in sorted(p for p in Path(spec).rglob("*") if p.is_file()):
+            h.update(f.relative_to(spec).as_posix().encode() + b"\0" + f.read_bytes())
+        return "sha256:" + h.hexdigest()
+    if spec in ("expert", "expert-nominal", "random"):
+        import haco_bench.expert
+
+        files = [Path(__file__)]
+        if spec != "random":
+            files += sorted(Path(haco_bench.expert.__file__).parent.glob("*.py"))
+    else:
+        module = importlib.import_module(spec.partition(":")[0])
+        files = [Path(inspect.getfile(module))]
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return "sha256:" + h.hexdigest()
+
+
 def load_policy(spec: str, env=None, **kwargs) -> Policy:
     """Resolve a policy spec (see the module docstring) into a `Policy`."""
     if spec in ("expert", "expert-nominal"):
@@ -103,18 +186,23 @@ def load_policy(spec: str, env=None, **kwargs) -> Policy:
         if env is None:
             raise PolicyLoadError("policy 'random' needs env= for its action space")
         return RandomPolicy(env.action_space, **kwargs)
+    if _is_path(spec):
+        config = checkpoint_config(spec)
+        loader = _import(CHECKPOINT_LOADERS[config["policy"]], spec)
+        return loader(spec, device=kwargs.get("device", "cpu"))
     if ":" in spec:
-        module, _, name = spec.partition(":")
-        try:
-            factory = getattr(importlib.import_module(module), name)
-        except (ImportError, AttributeError) as err:
-            raise PolicyLoadError(f"cannot import policy factory {spec!r}: {err}") from None
-        policy = factory(**kwargs)
+        factory = _import(spec, spec)
+        offered = dict(kwargs)
+        if env is not None:
+            offered.setdefault("observation_space", env.observation_space)
+            offered.setdefault("action_space", env.action_space)
+        policy = factory(**_factory_kwargs(factory, offered))
         if not isinstance(policy, Policy):
             raise PolicyLoadError(
                 f"{spec!r} returned {type(policy).__name__}, not a policy with reset() and act(obs)"
             )
         return policy
     raise PolicyLoadError(
-        f"unknown policy {spec!r}: expected expert, expert-nominal, random or module:factory"
+        f"unknown policy {spec!r}: expected expert, expert-nominal, random, module:factory "
+        "or a checkpoint directory"
     )

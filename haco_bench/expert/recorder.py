@@ -42,14 +42,15 @@ def make_env(
     cameras: Sequence[str] = C.CAMERAS,
     image_size: int = 128,
     max_steps: int | None = None,
+    **kwargs: Any,
 ):
     """The task's registered env (TimeLimit included), with ``max_steps`` overriding the
-    spec's ``max_episode_steps`` when given."""
+    spec's ``max_episode_steps`` when given; ``kwargs`` go to the env (e.g. render_mode)."""
     import gymnasium as gym
 
     import haco_bench  # noqa: F401  (registers HACo/*)
 
-    kwargs: dict[str, Any] = {"cameras": tuple(cameras), "image_size": int(image_size)}
+    kwargs |= {"cameras": tuple(cameras), "image_size": int(image_size)}
     if max_steps is not None:
         kwargs["max_episode_steps"] = int(max_steps)
     return gym.make(env_id_of(task_name), **kwargs)

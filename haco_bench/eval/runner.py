@@ -1,0 +1,365 @@
+"""`haco-bench evaluate`: seeded, parallel, resumable evaluation of one policy (DESIGN §9).
+
+Seeds. Episode ``i`` of a task runs on seed ``eval_seed_start + i`` of that task's spec
+(``--seed S`` replaces the start), a range disjoint from the collection seeds. Each
+episode runs in a fresh env (:func:`haco_bench.eval.episode.run_episode`), so its result
+depends only on (policy, task, seed): the rows are the same whatever the number of
+workers or the backend, except their ``wall_s``.
+
+Before any episode starts the run is checked: the tasks exist, the numbers make sense,
+the device is there, and the policy loads (a missing or corrupt checkpoint, a factory that
+cannot be imported or raises) — each stops the run with a one-line :class:`EvalError`.
+Faults of a running policy end only that episode, as ``policy_error``.
+
+Resume. Finished rows are appended to ``<out>.partial.jsonl`` (a header with the
+settings, then one JSON row per line, fsynced); rerunning the same command after an
+interruption keeps them and runs only the rest. The result JSON is written atomically
+at the end and the partial file removed.
+
+Backends: ``process`` (spawned worker processes, :mod:`haco_bench.parallel`; one worker
+runs in-process) and ``ray`` (the same episode function as Ray tasks; ``ray.init()``
+honours ``RAY_ADDRESS`` for a cluster; needs the optional ``ray`` extra).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+from haco_bench import provenance as _provenance
+from haco_bench.data.layout import atomic_write_bytes
+from haco_bench.errors import HacoError
+from haco_bench.eval.episode import EpisodeJob, run_episode
+from haco_bench.eval.metrics import summarize
+from haco_bench.eval.schema import SCHEMA, SCHEMA_VERSION
+
+BUILTIN_NO_IMAGES = ("expert", "expert-nominal", "random")  # they never look at cameras
+BACKENDS = ("process", "ray")
+PARTIAL_FORMAT = 1
+
+
+class EvalError(HacoError, ValueError):
+    """An evaluation that cannot start (bad arguments, tasks, device or policy)."""
+
+
+# ----------------------------------------------------------------------------- checks
+def resolve_tasks(tasks: str | Sequence[str]) -> list[str]:
+    """Task names for ``all``, one id, a comma-separated list, or a sequence of ids."""
+    from haco_bench.cli import _resolve_task
+    from haco_bench.registration import registered_tasks
+
+    if isinstance(tasks, str):
+        tasks = [t.strip() for t in tasks.split(",") if t.strip()]
+    if list(tasks) == ["all"]:
+        return [info["task"] for info in registered_tasks().values()]
+    if not tasks:
+        raise EvalError("no task given")
+    names = [_resolve_task(t) for t in tasks]
+    return list(dict.fromkeys(names))
+
+
+def _positive(name: str, value: Any, *, zero: bool = False, none: bool = False) -> None:
+    if none and value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < (0 if zero else 1):
+        kind = "a non-negative" if zero else "a positive"
+        raise EvalError(f"{name} must be {kind} integer, got {value!r}")
+
+
+def _check_device(device: str) -> None:
+    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+        raise EvalError(f"--device must be cpu or cuda, got {device!r}")
+    if device != "cpu":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise EvalError(f"--device {device}: torch {torch.__version__} sees no CUDA device")
+
+
+def _probe_policy(policy: str, task: str, device: str) -> None:
+    """Load the policy once on the first task's env: a policy that cannot load stops the
+    run here, with its reason, instead of failing every episode."""
+    from haco_bench.expert.recorder import make_env
+    from haco_policy import load_policy
+
+    env = make_env(task, (), 32)
+    try:
+        env.reset(seed=0)
+        kwargs = {} if policy in BUILTIN_NO_IMAGES else {"device": device}
+        try:
+            load_policy(policy, env=env, **kwargs)
+        except HacoError as err:
+            raise EvalError(f"policy {policy!r} cannot be loaded: {err}") from None
+        except Exception as err:  # noqa: BLE001  (a factory's own exception)
+            line = " ".join(str(err).split())
+            raise EvalError(
+                f"policy {policy!r} cannot be loaded: {type(err).__name__}: {line}"
+            ) from None
+    finally:
+        env.close()
+
+
+def spec_sha256(task: str) -> str:
+    from haco_bench.paths import tasks_dir
+
+    return "sha256:" + hashlib.sha256((tasks_dir() / f"{task}.toml").read_bytes()).hexdigest()
+
+
+def policy_name(policy: str) -> str:
+    p = Path(policy)
+    return p.name if p.is_dir() else policy
+
+
+# ----------------------------------------------------------------------------- backends
+def _process_backend(jobs: list[EpisodeJob], workers: int) -> Iterator[dict[str, Any]]:
+    if workers == 1:
+        for job in jobs:
+            yield run_episode(job)
+        return
+    from haco_bench.parallel import in_order
+
+    yield from in_order(run_episode, [(job,) for job in jobs], workers)
+
+
+def _ray_backend(jobs: list[EpisodeJob], workers: int) -> Iterator[dict[str, Any]]:
+    try:
+        import ray
+    except ImportError:
+        raise EvalError(
+            "--backend ray needs Ray: pip install 'haco-bench[ray]' (or pip install ray)"
+        ) from None
+    if not ray.is_initialized():
+        address = os.environ.get("RAY_ADDRESS")
+        ray.init(address=address, num_cpus=None if address else workers,
+                 include_dashboard=False, log_to_driver=False)  # fmt: skip
+    task = ray.remote(num_cpus=1)(run_episode)
+    window = max(2 * workers, 1)
+    pending: list = []
+    queue = iter(jobs)
+    for job in queue:
+        pending.append(task.remote(job))
+        if len(pending) >= window:
+            break
+    while pending:
+        row = ray.get(pending.pop(0))
+        for job in queue:
+            pending.append(task.remote(job))
+            break
+        yield row
+
+
+# ----------------------------------------------------------------------------- resume
+def _partial_path(out: Path) -> Path:
+    return out.with_name(out.name + ".partial.jsonl")
+
+
+def _load_partial(path: Path, header: dict[str, Any]) -> dict[tuple[str, int], dict]:
+    if not path.is_file():
+        return {}
+    lines = path.read_text().splitlines()
+    try:
+        head = json.loads(lines[0]) if lines else None
+    except ValueError:
+        head = None
+    if head != header:
+        raise EvalError(
+            f"{path} holds an interrupted evaluation with other settings; rerun that "
+            "command to finish it, or delete the file"
+        )
+    rows = {}
+    for line in lines[1:]:
+        try:
+            row = json.loads(line)
+        except ValueError:  # a line cut by a crash mid-write: that episode reruns
+            continue
+        rows[(row["task"], row["index"])] = row
+    return rows
+
+
+class _PartialLog:
+    def __init__(self, path: Path, header: dict[str, Any], rows: list[dict]) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "w") as f:  # rewrite: drops a cut last line of a crashed run
+            for obj in (header, *rows):
+                f.write(json.dumps(obj) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        self.path, self.f = path, open(path, "a")
+
+    def add(self, row: dict) -> None:
+        self.f.write(json.dumps(row) + "\n")
+        self.f.flush()
+        os.fsync(self.f.fileno())
+
+    def close(self) -> None:
+        self.f.close()
+
+
+# ----------------------------------------------------------------------------- evaluate
+def evaluate(
+    policy: str,
+    tasks: str | Sequence[str] = "all",
+    *,
+    episodes: int = 20,
+    seed: int | None = None,
+    workers: int = 1,
+    out: str | Path = "eval_out/result.json",
+    video: int = 0,
+    plots: bool = False,
+    device: str = "cpu",
+    backend: str = "process",
+    images: bool | None = None,
+    image_size: int = 128,
+    max_steps: int | None = None,
+    name: str | None = None,
+    progress: bool = True,
+    command: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """Evaluate ``policy`` on ``tasks``; writes and returns the result (schema in
+    :mod:`haco_bench.eval.schema`). Artifacts go to ``<out without .json>/``.
+
+    ``images=None`` gives cameras to every policy except the built-in ones, which never
+    look at them; ``max_steps`` caps episodes (default: each task's ``max_episode_steps``).
+    """
+    from tqdm import tqdm
+
+    from haco_bench.expert.recorder import env_id_of
+    from haco_bench.tasks import task_class
+
+    t0 = time.perf_counter()
+    names = resolve_tasks(tasks)
+    _positive("--episodes", episodes)
+    _positive("--workers", workers)
+    _positive("--video", video, zero=True)
+    _positive("--seed", seed, zero=True, none=True)
+    _positive("--image-size", image_size)
+    _positive("--max-steps", max_steps, none=True)
+    if backend not in BACKENDS:
+        raise EvalError(f"--backend must be one of {list(BACKENDS)}, got {backend!r}")
+    _check_device(device)
+    specs = {t: task_class(t)().spec for t in names}
+    for spec in specs.values():
+        if seed is None and episodes > spec.eval_seed_count:
+            raise EvalError(
+                f"{spec.id} has {spec.eval_seed_count} eval seeds; --episodes {episodes} "
+                "needs --seed to choose another range"
+            )
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise EvalError("--backend ray needs Ray: pip install 'haco-bench[ray]'") from None
+    _probe_policy(policy, names[0], device)
+    images = policy not in BUILTIN_NO_IMAGES if images is None else bool(images)
+    out = Path(out)
+    art = out.with_suffix("") if out.suffix == ".json" else out.with_name(out.name + "_artifacts")
+    seeds = {t: (spec.eval_seed_start if seed is None else seed) for t, spec in specs.items()}
+
+    def artifact(kind: str, t: str, i: int, ext: str) -> str:
+        return str(art / kind / f"{env_id_of(t).removeprefix('HACo/')}_{i:03d}_seed{seeds[t] + i}.{ext}")  # fmt: skip
+
+    jobs = [
+        EpisodeJob(
+            policy=policy,
+            task=t,
+            seed=seeds[t] + i,
+            index=i,
+            images=images,
+            image_size=image_size,
+            max_steps=max_steps,
+            device=device,
+            video=artifact("videos", t, i, "mp4") if i < video else None,
+            plot=artifact("plots", t, i, "png") if plots else None,
+        )  # fmt: skip
+        for t in names
+        for i in range(episodes)
+    ]
+    checksum = _policy_checksum(policy)
+    settings = {
+        "episodes": episodes, "seed": seed, "images": images, "image_size": image_size,
+        "max_steps": max_steps, "device": device, "video": video, "plots": plots,
+    }  # fmt: skip
+    header = {
+        "format": PARTIAL_FORMAT,
+        "policy": policy,
+        "checksum": checksum,
+        "tasks": [env_id_of(t) for t in names],
+        "settings": settings,
+    }
+    partial = _partial_path(out)
+    done = _load_partial(partial, header)
+    todo = [j for j in jobs if (env_id_of(j.task), j.index) not in done]
+    log = _PartialLog(partial, header, list(done.values()))
+    rows = dict(done)
+    try:
+        source = (_ray_backend if backend == "ray" else _process_backend)(todo, workers)
+        with tqdm(
+            total=len(jobs), initial=len(done), desc=f"evaluate {policy_name(policy)}",
+            unit="ep", disable=not progress, dynamic_ncols=True,
+        ) as bar:  # fmt: skip
+            ok = sum(r["success"] for r in done.values())
+            bar.set_postfix_str(f"ok={ok}/{len(done)}")
+            for row in source:
+                rows[(row["task"], row["index"])] = row
+                log.add(row)
+                ok += row["success"]
+                bar.set_postfix_str(f"ok={ok}/{len(rows)}", refresh=False)
+                bar.update(1)
+    finally:
+        log.close()
+    result = {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "policy": {"spec": policy, "name": name or policy_name(policy), "checksum": checksum},
+        "settings": settings | {"workers": workers, "backend": backend},
+        "tasks": {},
+        "provenance": {},
+    }
+    for t in names:
+        env_id = env_id_of(t)
+        task_rows = [rows[(env_id, i)] for i in range(episodes)]
+        for r in task_rows:
+            r["artifacts"] = {k: _relative(v, out.parent) for k, v in r["artifacts"].items()}
+        result["tasks"][env_id] = {
+            "spec_sha256": spec_sha256(t),
+            "max_episode_steps": max_steps or specs[t].max_episode_steps,
+            "seeds": [seeds[t], seeds[t] + episodes - 1],
+            "summary": summarize(task_rows),
+            "episodes": task_rows,
+        }
+    rates = [v["summary"]["rate"] for v in result["tasks"].values()]
+    result["mean_rate"] = round(sum(rates) / len(rates), 4)
+    result["provenance"] = {
+        **_provenance.base("haco-bench evaluate", list(sys.argv if command is None else command)),
+        "policy_checksum": checksum,
+        "seeds": {
+            "rule": "episode i of a task uses seed start + i",
+            "start": {env_id_of(t): s for t, s in seeds.items()},
+            "episodes": episodes,
+        },
+        "wall_s": round(time.perf_counter() - t0, 2),
+    }
+    atomic_write_bytes(out, (json.dumps(result, indent=2) + "\n").encode())
+    partial.unlink(missing_ok=True)
+    return result
+
+
+def _policy_checksum(policy: str) -> str:
+    from haco_policy.api import policy_checksum
+
+    return policy_checksum(policy)
+
+
+def _relative(path: str, root: Path) -> str:
+    try:
+        return Path(path).resolve().relative_to(root.resolve()).as_posix()
+    except ValueError:
+        return str(path)

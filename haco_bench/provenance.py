@@ -1,0 +1,82 @@
+"""What made a result: code version, package versions, machine, date (collect and evaluate).
+
+``machine()`` and ``versions()`` are facts of the running process; ``git()`` reads the
+checkout haco_bench is imported from (nulls when it is installed from a wheel).
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib.metadata
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+VERSIONED = ("haco-bench", "mujoco", "gymnasium", "numpy", "pyarrow", "torch")
+
+
+def source_root() -> Path:
+    """The directory holding the haco_bench package (a checkout's root when run from one)."""
+    import haco_bench
+
+    return Path(haco_bench.__file__).resolve().parent.parent
+
+
+def git(src: Path | None = None) -> dict[str, Any]:
+    """sha and dirty flag of the checkout ``src`` (nulls when it is not a git checkout)."""
+    src = source_root() if src is None else src
+    if not (src / ".git").exists():
+        return {"sha": None, "dirty": None}
+    try:
+        run = lambda *a: subprocess.run(  # noqa: E731
+            ["git", "--no-optional-locks", "-C", str(src), *a],
+            capture_output=True,
+            text=True,
+            timeout=20,
+            check=True,
+        ).stdout.strip()
+        sha = run("rev-parse", "HEAD")
+        dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return {"sha": None, "dirty": None}
+    return {"sha": sha or None, "dirty": dirty}
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for dist in VERSIONED:
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def utc_now() -> str:
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def base(tool: str, command: list[str]) -> dict[str, Any]:
+    """The fields every provenance record has: tool, git, versions, machine, date, command."""
+    return {
+        "tool": tool,
+        "git": git(),
+        "versions": versions(),
+        "platform": platform.platform(),
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "date": utc_now(),
+        "command": list(command),
+    }

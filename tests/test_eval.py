@@ -1,0 +1,248 @@
+"""haco-bench evaluate / leaderboard: seeds, parallelism, bad input, artifacts, resume."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from haco_bench.cli import main
+from haco_bench.errors import UnknownTask
+from haco_bench.eval import (
+    EvalError,
+    ResultError,
+    evaluate,
+    leaderboard,
+    load_result,
+    wilson_interval,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+STEPS = 12  # short episodes: every test here is about the machinery, not the task
+
+
+def _eval(tmp_path, policy="fake_policies:hold", **kw):
+    kw = {"episodes": 2, "max_steps": STEPS, "progress": False, "workers": 1} | kw
+    return evaluate(policy, "UnscrewCap-v0", out=tmp_path / "r.json", **kw)
+
+
+def _rows(result):
+    return [
+        {k: v for k, v in row.items() if k != "wall_s"}
+        for task in result["tasks"].values()
+        for row in task["episodes"]
+    ]
+
+
+def test_wilson_interval_known_values():
+    assert wilson_interval(0, 20) == pytest.approx((0.0, 0.1611), abs=1e-4)
+    assert wilson_interval(20, 20) == pytest.approx((0.8389, 1.0), abs=1e-4)
+    assert wilson_interval(10, 20) == pytest.approx((0.2993, 0.7007), abs=1e-4)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_eval_seeds_rows_and_provenance(tmp_path):
+    res = _eval(tmp_path, policy="random", episodes=3)
+    task = res["tasks"]["HACo/UnscrewCap-v0"]
+    assert task["seeds"] == [1_000_000, 1_000_002]  # the spec's eval seeds, not collect's 0..
+    assert [r["seed"] for r in task["episodes"]] == [1_000_000, 1_000_001, 1_000_002]
+    s = task["summary"]
+    assert s["episodes"] == 3 and s["successes"] + sum(s["failures"].values()) == 3
+    assert s["ci95"] == pytest.approx(list(wilson_interval(s["successes"], 3)), abs=1e-4)
+    p = res["provenance"]
+    for key in ("git", "versions", "cpu", "cpu_count", "date", "command", "policy_checksum"):
+        assert key in p
+    assert set(p["versions"]) >= {"python", "mujoco", "gymnasium", "torch", "numpy", "haco-bench"}
+    assert p["policy_checksum"].startswith("sha256:") and res["settings"]["images"] is False
+    assert load_result(tmp_path / "r.json")["tasks"].keys() == res["tasks"].keys()
+    # random episodes differ from each other (seeded per episode), but reruns do not
+    again = _eval(tmp_path / "b", policy="random", episodes=3)
+    assert _rows(again) == _rows(res)
+
+
+def test_results_are_the_same_whatever_the_number_of_workers(tmp_path):
+    one = _eval(tmp_path / "1", policy="expert", episodes=3, max_steps=40)
+    two = _eval(tmp_path / "2", policy="expert", episodes=3, max_steps=40, workers=2)
+    assert _rows(one) == _rows(two)
+    assert one["tasks"]["HACo/UnscrewCap-v0"]["summary"]["mean_force_n"] > 0  # it touched
+
+
+@pytest.mark.parametrize(
+    ("factory", "error"),
+    [
+        ("fake_policies:nan_at_3", "non-finite entries at [5]"),
+        ("fake_policies:wrong_shape", "shape (40,), expected (62,)"),
+        ("fake_policies:raises_in_act", "RuntimeError: policy exploded"),
+    ],
+)
+def test_policy_faults_end_the_episode_as_policy_error(tmp_path, factory, error):
+    res = _eval(tmp_path, policy=factory)
+    rows = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"]
+    assert [r["failure"] for r in rows] == ["policy_error", "policy_error"]  # both ran
+    assert all(error in r["error"] and r["failure_step"] == 2 for r in rows)
+    assert res["tasks"]["HACo/UnscrewCap-v0"]["summary"]["failures"] == {"policy_error": 2}
+
+
+def test_a_good_factory_gets_only_the_spaces_it_asks_for(tmp_path):
+    res = _eval(tmp_path, policy="fake_policies:needs_spaces", episodes=1)
+    row = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"][0]
+    assert row["failure"] == "timeout" and row["steps"] == STEPS and row["error"] is None
+
+
+def _checkpoint(root: Path, config: str | None, weights: bool = True) -> str:
+    root.mkdir(parents=True)
+    if config is not None:
+        (root / "config.json").write_text(config)
+    if weights:
+        (root / "model.safetensors").write_bytes(b"\0" * 16)
+    return str(root)
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("fake_policies:raises_at_load", "RuntimeError: weights not found"),
+        ("no_such_module:make", "cannot import policy factory"),
+        ("./no/such/checkpoint", "no checkpoint directory"),
+        ("CKPT_NO_CONFIG", "lacks config.json"),
+        ("CKPT_BAD_JSON", "config.json is not valid JSON"),
+        ("CKPT_UNKNOWN", "names policy 'act'"),
+        ("CKPT_NO_WEIGHTS", "lacks model.safetensors"),
+    ],
+)
+def test_policies_that_cannot_load_stop_the_run_before_it_starts(tmp_path, spec, message):
+    ckpt = {
+        "CKPT_NO_CONFIG": lambda: _checkpoint(tmp_path / "c", None),
+        "CKPT_BAD_JSON": lambda: _checkpoint(tmp_path / "c", "{not json"),
+        "CKPT_UNKNOWN": lambda: _checkpoint(tmp_path / "c", '{"policy": "act"}'),
+        "CKPT_NO_WEIGHTS": lambda: _checkpoint(tmp_path / "c", '{"policy": "haco"}', False),
+    }
+    spec = ckpt[spec]() if spec in ckpt else spec
+    with pytest.raises(EvalError, match=re.escape(message)) as err:
+        _eval(tmp_path, policy=spec)
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "r.json").exists() and not (tmp_path / "r.json.partial.jsonl").exists()
+
+
+def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
+    with pytest.raises(UnknownTask, match="unknown task 'NoSuchTask-v0'"):
+        evaluate("random", "NoSuchTask-v0", out=tmp_path / "r.json", progress=False)
+    with pytest.raises(EvalError, match="50 eval seeds"):
+        evaluate("random", "UnscrewCap-v0", episodes=51, out=tmp_path / "r.json")
+    with pytest.raises(EvalError, match="--workers must be a positive integer"):
+        evaluate("random", "UnscrewCap-v0", workers=0, out=tmp_path / "r.json")
+    assert main(["evaluate", "--policy", "random", "--task", "Nope-v0", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("haco-bench: error: unknown task") and "\n" not in err
+    assert main(["evaluate", "--policy", "nope", "--task", "UnscrewCap-v0"]) == 2
+    assert "unknown policy 'nope'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["evaluate", "--help"])
+    assert exit_.value.code == 0 and "--video K" in capsys.readouterr().out
+
+
+def test_video_and_plots_are_written_and_decodable(tmp_path):
+    import imageio.v3 as iio
+
+    res = _eval(tmp_path, policy="fake_policies:nan_at_3", video=1, plots=True, max_steps=8)
+    rows = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"]
+    assert set(rows[0]["artifacts"]) == {"video", "plot"} and set(rows[1]["artifacts"]) == {"plot"}
+    video = tmp_path / rows[0]["artifacts"]["video"]
+    frames = iio.imread(video, plugin="pyav")
+    assert frames.shape[0] >= 11 and frames.shape[2] == 3 * 160  # start + a second of outcome
+    band = frames[-1][70:90].astype(int)  # the red failure banner across the mosaic
+    assert (band[..., 0] - band[..., 1]).mean() > 80
+    assert (frames[0][70:90, ..., 0].astype(int) - frames[0][70:90, ..., 1]).mean() < 40
+    for r in rows:
+        png = iio.imread(tmp_path / r["artifacts"]["plot"])
+        assert png.ndim == 3 and png.shape[0] > 300
+    assert not list(tmp_path.rglob("*.tmp"))
+
+
+def test_interrupted_runs_resume_and_mismatched_ones_refuse(tmp_path):
+    first = _eval(tmp_path, policy="random", episodes=3)
+    rows = first["tasks"]["HACo/UnscrewCap-v0"]["episodes"]
+    header = {
+        "format": 1,
+        "policy": "random",
+        "checksum": first["policy"]["checksum"],
+        "tasks": ["HACo/UnscrewCap-v0"],
+        "settings": {k: first["settings"][k] for k in (
+            "episodes", "seed", "images", "image_size", "max_steps", "device", "video", "plots")},
+    }  # fmt: skip
+    partial = tmp_path / "r.json.partial.jsonl"
+    marked = rows[0] | {"wall_s": 1234.5}
+    partial.write_text(json.dumps(header) + "\n" + json.dumps(marked) + "\n" + '{"task": "cut')
+    res = _eval(tmp_path, policy="random", episodes=3)
+    again = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"]
+    assert again[0]["wall_s"] == 1234.5  # kept, not rerun
+    assert _rows(res) == _rows(first) and not partial.exists()
+    partial.write_text(json.dumps(header | {"policy": "expert"}) + "\n")
+    with pytest.raises(EvalError, match="interrupted evaluation with other settings"):
+        _eval(tmp_path, policy="random", episodes=3)
+
+
+README_FACTORY = re.compile(r"```python\n(# my_policy\.py.*?)```", re.S)
+
+
+def test_the_readme_lerobot_wrapper_runs_on_a_fake_policy(tmp_path, monkeypatch):
+    """The README's LeRobot example, verbatim, with a fake `lerobot` package."""
+    import fake_policies
+
+    code = README_FACTORY.search((REPO / "README.md").read_text()).group(1)
+    (tmp_path / "my_policy.py").write_text(code)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    made = []
+
+    class ACTPolicy:
+        @classmethod
+        def from_pretrained(cls, path):
+            made.append(fake_policies.FakeLeRobotPolicy())
+            return made[-1]
+
+    names = ["lerobot", "lerobot.policies", "lerobot.policies.act", "lerobot.policies.act.modeling_act"]  # fmt: skip
+    for name in names:
+        monkeypatch.setitem(sys.modules, name, types.ModuleType(name))
+    sys.modules[names[-1]].ACTPolicy = ACTPolicy
+    res = _eval(tmp_path, policy="my_policy:make", episodes=1, images=True, image_size=32)
+    row = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"][0]
+    assert row["error"] is None and row["steps"] == STEPS
+    batch = made[-1].batches[-1]
+    assert batch["observation.images.ego"].shape == (1, 3, 32, 32)
+    assert float(batch["observation.images.ego"].max()) <= 1.0
+
+
+def _result_copy(tmp_path, src: dict, name: str, **changes) -> None:
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    r = json.loads(json.dumps(src))
+    r["policy"]["name"] = name
+    for env_id, sha in changes.items():
+        r["tasks"][env_id]["spec_sha256"] = sha
+    (tmp_path / f"{name}.json").write_text(json.dumps(r))
+
+
+def test_leaderboard_marks_changed_specs_and_refuses_corrupt_results(tmp_path):
+    res = _eval(tmp_path / "run", policy="random", episodes=2)
+    results = tmp_path / "lb" / "results"
+    _result_copy(results, res, "fresh")
+    _result_copy(results, res, "stale", **{"HACo/UnscrewCap-v0": "sha256:old"})
+    page = leaderboard.render(results)
+    assert re.search(r"\| fresh \[\d\] \| \d/2 \|", page)
+    assert re.search(r"\| stale \[\d\] \| \d/2 ‡ \|", page)
+    assert (
+        "## Provenance" in page
+        and res["provenance"]["git"]["sha"] is None
+        or page.count("git ") >= 2
+    )
+    assert leaderboard.render(results) == page  # deterministic
+    (results / "broken.json").write_text(
+        '{"schema": "haco-bench/eval-result", "schema_version": 7}'
+    )
+    with pytest.raises(ResultError, match="schema_version 7"):
+        leaderboard.render(results)
