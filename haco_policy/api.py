@@ -171,6 +171,7 @@ def policy_checksum(spec: str) -> str:
     else:
         module = importlib.import_module(spec.partition(":")[0])
         files = [Path(inspect.getfile(module))]
+    h.update(spec.encode() + b"\0")  # expert and expert-nominal share their sources
     for f in files:
         h.update(f.name.encode() + b"\0" + f.read_bytes())
     return "sha256:" + h.hexdigest()

@@ -246,3 +246,22 @@ def test_leaderboard_marks_changed_specs_and_refuses_corrupt_results(tmp_path):
     )
     with pytest.raises(ResultError, match="schema_version 7"):
         leaderboard.render(results)
+
+
+@pytest.mark.slow  # a local Ray instance takes ~30 s to start and stop
+def test_ray_backend_gives_the_same_rows(tmp_path):
+    pytest.importorskip("ray")
+    import ray
+
+    proc = _eval(tmp_path / "p", policy="random", episodes=2)
+    try:
+        via_ray = _eval(tmp_path / "r", policy="random", episodes=2, backend="ray", workers=2)
+    finally:
+        ray.shutdown()
+    assert _rows(via_ray) == _rows(proc) and via_ray["settings"]["backend"] == "ray"
+
+
+def test_ray_backend_without_ray_is_a_one_line_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(EvalError, match=r"needs Ray: pip install 'haco-bench\[ray\]'"):
+        _eval(tmp_path, policy="random", backend="ray")

@@ -91,7 +91,7 @@ def render(results_dir: str | Path) -> str:
         reasons = sorted({k for _, r in rows for k in r["tasks"][env_id]["summary"]["failures"]})
         out.append(
             "| Policy | k/N | rate | 95 % CI | mean F (N) | peak F (N) | excess (N·s) | "
-            "mean length | " + " | ".join(reasons) + (" | " if reasons else "") + "\n"
+            "mean length |" + "".join(f" {k} |" for k in reasons) + "\n"
         )
         out.append("|---|" + "---:|" * (7 + len(reasons)) + "\n")
         for n, r in rows:

@@ -12,23 +12,31 @@ def failures_text(failures: dict[str, int]) -> str:
 def format_table(result: dict[str, Any]) -> str:
     s = result["settings"]
     seeds = "each task's eval seeds" if s["seed"] is None else f"seeds from {s['seed']}"
+    head = ("task", "success", "rate", "95% CI", "mean F N", "peak F N", "excess N·s", "length")
+    fmt = "{:22s} {:>8s} {:>5s} {:>12s} {:>8s} {:>8s} {:>10s} {:>6s}  {}"
     lines = [
         f"{result['policy']['name']}: {s['episodes']} episodes per task, {seeds}, "
         f"{'cameras on' if s['images'] else 'no cameras'}",
-        f"{'task':22s} {'success':>8s} {'rate':>5s} {'95% CI':>13s} {'mean F':>7s} "
-        f"{'peak F':>7s} {'excess':>8s} {'length':>6s}  failures",
+        fmt.format(*head, "failures"),
     ]
     for env_id, task in result["tasks"].items():
         m = task["summary"]
         lo, hi = m["ci95"]
         lines.append(
-            f"{env_id.removeprefix('HACo/'):22s} {m['successes']:>4d}/{m['episodes']:<3d} "
-            f"{m['rate']:5.2f} [{lo:4.2f}, {hi:4.2f}] {m['mean_force_n']:5.2f} N "
-            f"{m['peak_force_n']:5.2f} N {m['excess_force_ns']:6.2f}Ns {m['mean_steps']:6.0f}  "
-            f"{failures_text(m['failures'])}"
+            fmt.format(
+                env_id.removeprefix("HACo/"),
+                f"{m['successes']}/{m['episodes']}",
+                f"{m['rate']:.2f}",
+                f"[{lo:.2f}, {hi:.2f}]",
+                f"{m['mean_force_n']:.2f}",
+                f"{m['peak_force_n']:.2f}",
+                f"{m['excess_force_ns']:.2f}",
+                f"{m['mean_steps']:.0f}",
+                failures_text(m["failures"]),
+            )  # fmt: skip
         )
     if len(result["tasks"]) > 1:
-        lines.append(f"{'mean':22s} {'':8s} {result['mean_rate']:5.2f}")
+        lines.append(fmt.format("mean", "", f"{result['mean_rate']:.2f}", *[""] * 6))
     lines.append(
         "forces: mean over contact-active pad readings (> 0.05 N); excess: integral of the "
         "force above the task's safe force, per episode"
