@@ -8,6 +8,7 @@ import sys
 import types
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from haco_bench.cli import main
@@ -265,3 +266,14 @@ def test_ray_backend_without_ray_is_a_one_line_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
     with pytest.raises(EvalError, match=r"needs Ray: pip install 'haco-bench\[ray\]'"):
         _eval(tmp_path, policy="random", backend="ray")
+
+
+def test_committed_leaderboard_is_what_the_committed_results_give():
+    root = REPO / "leaderboards"
+    assert list((root / "results").glob("*.json")), "no committed results"
+    assert (root / "README.md").read_text() == leaderboard.render(root / "results")
+    assert main(["leaderboard", "--check", "--dir", str(root)]) == 0
+    for f in (root / "results").glob("*.json"):
+        r = load_result(f)
+        assert r["policy"]["name"] in f.stem or f.stem in r["policy"]["name"]
+        assert np.isfinite(r["mean_rate"])
