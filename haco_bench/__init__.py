@@ -9,6 +9,9 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering unless the user chose
+# Mesa's llvmpipe rasteriser: one thread renders 3 x 128^2 views faster than its default
+# thread pool (4.8 vs 7.0 ms on 2 cores) and leaves the other core to a second worker.
+os.environ.setdefault("LP_NUM_THREADS", "1")
 
 from haco_bench.registration import register_all, registered_tasks  # noqa: E402
 

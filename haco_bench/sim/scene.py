@@ -38,6 +38,7 @@ def new_spec(*, with_hands: bool = True, integrator: str = "implicitfast") -> mu
     o.ls_iterations = 20  # ≥ 10: 3 gave NaN in the prototype (DESIGN §11)
     q = spec.visual.quality
     q.numslices, q.numstacks, q.shadowsize = 8, 8, 0  # CPU rasterisation: cut triangles
+    q.offsamples = 0  # no multisampling: 3 x 128^2 views 4.8 ms instead of 11.7 on llvmpipe
     spec.visual.headlight.ambient = (0.35, 0.35, 0.35)
     spec.visual.headlight.diffuse = (0.5, 0.5, 0.5)
     spec.visual.map.znear = 0.01
