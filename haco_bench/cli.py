@@ -1,4 +1,4 @@
-"""`haco-bench` command line: list-envs, view, demo, collect, evaluate, leaderboard."""
+"""`haco-bench` command line: list-envs, view, demo, collect, train, evaluate, leaderboard."""
 
 from __future__ import annotations
 
@@ -141,6 +141,11 @@ def _leaderboard(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["train"]:  # its own parser (haco_policy.train): options pass through
+        from haco_policy.train import main as train_main
+
+        return train_main(argv[1:])
     parser = argparse.ArgumentParser(prog="haco-bench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("list-envs", help="print the registered tasks and their instructions")
@@ -171,6 +176,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="cap on steps per episode (default: the task's max_episode_steps)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
+    sub.add_parser(
+        "train",
+        help="train a policy on a dataset (haco-bench train --help)",
+        add_help=False,
+    )
     p = sub.add_parser(
         "evaluate",
         help="evaluate a policy on fixed eval seeds; writes a result JSON and prints a table",

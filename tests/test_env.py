@@ -458,6 +458,9 @@ def test_cli_view_unknown_task_is_one_line_error() -> None:
         "haco_bench.control",
         "haco_bench.tasks",
         "haco_bench.envs",
+        "haco_bench.eval",
+        "haco_policy",
+        "haco_policy.haco",
     ],
 )
 def test_all_names_resolve(module: str) -> None:

@@ -277,3 +277,9 @@ def test_committed_leaderboard_is_what_the_committed_results_give():
         r = load_result(f)
         assert r["policy"]["name"] in f.stem or f.stem in r["policy"]["name"]
         assert np.isfinite(r["mean_rate"])
+
+
+def test_train_subcommand_passes_through_and_fails_in_one_line(tmp_path, capsys):
+    assert main(["train", "--dataset", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "none" in err

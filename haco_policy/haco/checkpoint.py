@@ -1,0 +1,167 @@
+"""HACo checkpoints: a directory with ``config.json`` and ``model.safetensors``.
+
+``config.json``: ``{"policy": "haco", "format": 1, "config": {HacoConfig fields},
+"weights_sha256": ..., "extra": {...}}`` (``load_policy`` dispatches on ``policy``).
+``model.safetensors``: the network's tensors under ``model.<name>`` and the
+normalisation stats under ``stats.<name>.mean|std`` (so a checkpoint is complete in
+itself). Each file is written to a temporary name and renamed into place, weights first;
+``weights_sha256`` in the config ties the pair, so a half-finished save or files from two
+checkpoints are detected. Every problem on load raises ``PolicyLoadError`` in one line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from haco_policy.api import PolicyLoadError
+from haco_policy.haco.config import HacoConfig
+from haco_policy.haco.model import HacoModel
+from haco_policy.haco.normalize import STAT_NAMES
+from haco_policy.haco.policy import HacoPolicy
+
+POLICY = "haco"
+FORMAT = 1
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+INFERENCE_FIELDS = ("flow_steps", "execute_steps", "rtc_prefix")  # free of the weights
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file and a rename (never half a file)."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def save(
+    directory: str | Path,
+    model: HacoModel,
+    config: HacoConfig,
+    stats: dict[str, np.ndarray],
+    extra: dict[str, Any] | None = None,
+) -> Path:
+    """Write the checkpoint of ``model`` (with ``config`` and ``stats``) into ``directory``."""
+    missing = [k for k in STAT_NAMES if k not in stats]
+    if missing:
+        raise ValueError(f"stats lack {missing}; compute them with normalize.compute_stats")
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    tensors |= {
+        f"stats.{k}": torch.from_numpy(np.asarray(stats[k], np.float32).copy()) for k in STAT_NAMES
+    }
+    blob = st_save(tensors, metadata={"policy": POLICY, "format": str(FORMAT)})
+    atomic_write(out / WEIGHTS_FILE, blob)
+    meta = {
+        "policy": POLICY,
+        "format": FORMAT,
+        "config": config.to_dict(),
+        "weights_sha256": hashlib.sha256(blob).hexdigest(),
+        "extra": extra or {},
+    }
+    atomic_write(out / CONFIG_FILE, (json.dumps(meta, indent=2) + "\n").encode())
+    return out
+
+
+def read_config(directory: str | Path) -> tuple[HacoConfig, dict[str, Any]]:
+    """The checkpoint's ``HacoConfig`` and its whole ``config.json``."""
+    root = Path(directory)
+    path = root / CONFIG_FILE
+    if not path.is_file():
+        raise PolicyLoadError(f"checkpoint {root} lacks {CONFIG_FILE}")
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise PolicyLoadError(f"{path} is not valid JSON: {_line(err)}") from None
+    if not isinstance(meta, dict) or meta.get("policy") != POLICY:
+        got = meta.get("policy") if isinstance(meta, dict) else type(meta).__name__
+        raise PolicyLoadError(
+            f"{path} is not a HACo checkpoint (policy={got!r}, expected {POLICY!r})"
+        )
+    if meta.get("format") != FORMAT:
+        raise PolicyLoadError(
+            f"{path} has format {meta.get('format')!r}; this code reads format {FORMAT}"
+        )
+    try:
+        config = HacoConfig.from_dict(meta.get("config", {}))
+    except (TypeError, ValueError) as err:
+        raise PolicyLoadError(f"{path} holds a bad HACo config: {_line(err)}") from None
+    return config, meta
+
+
+def load(
+    directory: str | Path,
+    device: str | torch.device = "cpu",
+    instruction: str | None = None,
+    **inference: int,
+) -> HacoPolicy:
+    """The `HacoPolicy` stored in ``directory``; PolicyLoadError with a one-line reason.
+
+    ``inference`` may override the settings that do not change the weights:
+    ``flow_steps``, ``execute_steps``, ``rtc_prefix`` (e.g. ``load(d, execute_steps=20)``).
+    """
+    root = Path(directory)
+    if not root.is_dir():
+        raise PolicyLoadError(f"checkpoint {root} is not a directory")
+    config, meta = read_config(root)
+    unknown = sorted(set(inference) - set(INFERENCE_FIELDS))
+    if unknown:
+        raise PolicyLoadError(f"load() can override only {list(INFERENCE_FIELDS)}, got {unknown}")
+    try:
+        config = dataclasses.replace(config, **inference)
+    except ValueError as err:
+        raise PolicyLoadError(f"bad inference settings {inference}: {_line(err)}") from None
+    path = root / WEIGHTS_FILE
+    if not path.is_file():
+        raise PolicyLoadError(f"checkpoint {root} lacks {WEIGHTS_FILE}")
+    blob = path.read_bytes()
+    want = meta.get("weights_sha256")
+    if want is not None and hashlib.sha256(blob).hexdigest() != want:
+        raise PolicyLoadError(
+            f"{path} does not match {CONFIG_FILE} (sha256 differs: an interrupted save, or files of two checkpoints)"
+        )
+    try:
+        tensors = st_load(blob)
+    except (SafetensorError, ValueError, RuntimeError) as err:
+        raise PolicyLoadError(f"{path} is not a readable safetensors file: {_line(err)}") from None
+    stats = {k[len("stats.") :]: v.numpy() for k, v in tensors.items() if k.startswith("stats.")}
+    lacking = [k for k in STAT_NAMES if k not in stats]
+    if lacking:
+        raise PolicyLoadError(f"{path} lacks normalisation stats {lacking}")
+    weights = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
+    model = HacoModel(config)
+    expected = model.state_dict()
+    absent = sorted(set(expected) - set(weights))
+    unknown = sorted(set(weights) - set(expected))
+    if absent or unknown:
+        raise PolicyLoadError(
+            f"{path} does not fit {CONFIG_FILE}: missing {absent[:3]}{'…' if len(absent) > 3 else ''}, "
+            f"unexpected {unknown[:3]}{'…' if len(unknown) > 3 else ''} ({len(absent)} missing, {len(unknown)} unexpected)"
+        )
+    for name, t in expected.items():
+        if tuple(weights[name].shape) != tuple(t.shape):
+            raise PolicyLoadError(
+                f"{path} does not fit {CONFIG_FILE}: {name} has shape {list(weights[name].shape)}, "
+                f"the config makes {list(t.shape)}"
+            )
+    model.load_state_dict(weights)
+    return HacoPolicy(model, stats, device=device, instruction=instruction)
+
+
+def _line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return text or type(err).__name__

@@ -1,0 +1,120 @@
+"""`HacoPolicy`: a trained HACo network behind the `haco_policy.api.Policy` interface.
+
+``act(obs)`` runs a chunk queue with real-time chunking: it samples a chunk of H = 40
+steps, executes ``config.execute_steps`` of them, then replans from the latest observation
+with the next ``config.rtc_prefix`` steps of the old chunk as the committed prefix (on a
+real robot those run while the new chunk is computed; here they are simply executed
+next), so consecutive chunks join without a jump. The first chunk after ``reset()`` has no
+prefix. With the defaults (execute 10, prefix 10) every executed action after the first
+chunk is one committed 10 steps earlier: a fixed 10–19-step (0.5–1 s) lag between an
+observation and the actions it shapes, the price of the paper's asynchronous scheme;
+``execute_steps`` 20 halves the replanning cost, a smaller ``rtc_prefix`` (down to 0, no
+prefix) shortens the lag. ``predict_chunk(obs)`` is stateless apart from the noise
+generator.
+
+Observations are the env's dict, numpy, unbatched. A policy trained with cameras needs
+those ``images/<cam>`` keys (a ValueError names the missing ones); one trained without
+cameras (``config.cameras == ()``) ignores images, so it runs on envs made with
+``cameras=()``. The instruction is not in the observation: it is ``policy.instruction``,
+by default the first task the checkpoint was trained on; set it for multi-task models.
+
+Determinism: ``reset()`` seeds the policy's own noise generator from torch's global RNG,
+so ``torch.manual_seed(s)`` before ``reset()`` fixes every chunk that follows.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+
+from haco_policy.haco.config import ACTION_DIM, HacoConfig
+from haco_policy.haco.inputs import observation_inputs
+from haco_policy.haco.model import HacoModel
+from haco_policy.haco.normalize import Normalizer
+from haco_policy.haco.rtc import committed_prefix
+
+
+class HacoPolicy:
+    """reset(); act(obs) -> (62,) float32; predict_chunk(obs, prefix=None) -> (H, 62)."""
+
+    def __init__(
+        self,
+        model: HacoModel,
+        stats: Mapping[str, np.ndarray],
+        *,
+        device: str | torch.device = "cpu",
+        instruction: str | None = None,
+    ) -> None:
+        self.config: HacoConfig = model.config
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.norm = Normalizer(stats)
+        if instruction is None:
+            instruction = self.config.instructions[0] if self.config.instructions else ""
+        self.instruction = instruction
+        self.last_intent: np.ndarray | None = None  # Δq_ci (H, 44) rad of the last chunk
+        self.reset()
+
+    def reset(self) -> None:
+        """Empty the chunk queue and reseed the noise generator from torch's global RNG."""
+        seed = int(torch.randint(0, 2**62, (1,)).item())
+        self._generator = torch.Generator(self.device).manual_seed(seed)
+        self._queue: deque[np.ndarray] = deque()
+        self._prefix: tuple[torch.Tensor, np.ndarray] | None = None  # (Y normalised, raw actions)
+        self.last_intent = None
+
+    def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The next action of the current chunk; replans (with the RTC prefix) when it runs out."""
+        if not self._queue:
+            cfg = self.config
+            y, actions = self._chunk(obs, self._prefix)
+            self._queue.extend(actions[: cfg.execute_steps].copy())
+            n = cfg.rtc_prefix
+            if n:
+                self._prefix = (
+                    committed_prefix(y, cfg.execute_steps, n),
+                    committed_prefix(actions, cfg.execute_steps, n),
+                )
+        return self._queue.popleft()
+
+    def predict_chunk(
+        self, obs: Mapping[str, np.ndarray], prefix: np.ndarray | None = None
+    ) -> np.ndarray:
+        """A chunk of H actions (H, 62) float32 for ``obs``.
+
+        ``prefix`` (d, 62) raw actions (or (d, 106) actions + Δq_ci) with d <= rtc_max_prefix
+        is reproduced exactly as the chunk's first d steps. Given as actions only, the
+        prefix's Δq_ci channels are set to their dataset mean (``act`` passes the
+        previous chunk's own Δq_ci).
+        """
+        if prefix is None:
+            return self._chunk(obs, None)[1]
+        p = np.asarray(prefix, np.float32)
+        cfg = self.config
+        if p.ndim != 2 or p.shape[1] not in (ACTION_DIM, cfg.y_dim) or len(p) > cfg.rtc_max_prefix:
+            raise ValueError(
+                f"prefix must be (d, {ACTION_DIM}) or (d, {cfg.y_dim}) with d <= {cfg.rtc_max_prefix}, got {p.shape}"
+            )
+        y = np.zeros((len(p), cfg.y_dim), np.float32)  # Δq_ci at its mean unless given
+        y[:, :ACTION_DIM] = self.norm.normalize("action", p[:, :ACTION_DIM])
+        if cfg.y_dim > ACTION_DIM and p.shape[1] == cfg.y_dim:
+            y[:, ACTION_DIM:] = self.norm.normalize("intent", p[:, ACTION_DIM:])
+        return self._chunk(obs, (torch.from_numpy(y).to(self.device), p[:, :ACTION_DIM]))[1]
+
+    def _chunk(
+        self, obs: Mapping[str, np.ndarray], prefix: tuple[torch.Tensor, np.ndarray] | None
+    ) -> tuple[torch.Tensor, np.ndarray]:
+        """Sample one chunk: (normalised Y (H, y_dim), raw actions (H, 62) float32)."""
+        batch = observation_inputs(obs, self.config, self.norm, self.instruction, self.device)
+        p = prefix[0][None] if prefix is not None else None
+        with torch.inference_mode():
+            y = self.model.sample(batch, self._generator, p)[0]
+        out = self.norm.denormalize("action", y[:, :ACTION_DIM]).cpu().numpy().astype(np.float32)
+        if prefix is not None:  # bit-exact: the committed steps are what was committed
+            out[: len(prefix[1])] = prefix[1]
+        if self.config.y_dim > ACTION_DIM:
+            self.last_intent = self.norm.denormalize("intent", y[:, ACTION_DIM:]).cpu().numpy()
+        return y, out

@@ -1,0 +1,308 @@
+"""Train a HACo policy on a HACo-Bench dataset (``haco-bench train --policy haco``).
+
+``train(dataset, out, ...)`` reads top to bottom: resolve the config against the dataset,
+decode the episodes into memory (``TrainingWindows``), build the model, AdamW with linear
+warmup and cosine decay, gradient clipping, optional EMA of the weights; every
+``checkpoint_every`` steps and at the end it writes, atomically,
+
+* ``out/train_state.pt``: step, model, EMA, optimizer, RNG states (what ``resume`` needs);
+* ``out/config.json`` + ``out/model.safetensors``: the inference checkpoint (EMA weights
+  when EMA is on), loadable with ``haco_policy.haco.load(out)``.
+
+``resume=True`` continues from ``train_state.pt`` to ``steps`` total steps with the saved
+config, optimizer and RNG states, so a resumed run computes what an uninterrupted one does.
+All randomness comes from ``seed``: a numpy generator picks the windows, a torch generator
+draws flow times, noise and RTC prefixes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from haco_bench.data import Dataset, feature_key, load_dataset
+from haco_bench.errors import HacoError
+from haco_bench.sim import constants as C
+from haco_policy.haco import checkpoint
+from haco_policy.haco.config import HacoConfig
+from haco_policy.haco.model import HacoModel
+from haco_policy.haco.windows import TrainingWindows
+
+STATE_FILE = "train_state.pt"
+
+
+class TrainError(HacoError, ValueError):
+    """Bad training arguments, or an output directory that does not fit them."""
+
+
+def train(
+    dataset: str | Path | Dataset,
+    out: str | Path,
+    *,
+    config: HacoConfig | Mapping[str, Any] | None = None,
+    steps: int = 30_000,
+    batch_size: int = 32,
+    lr: float = 3e-4,
+    weight_decay: float = 1e-4,
+    warmup: float = 0.05,
+    grad_clip: float = 1.0,
+    seed: int = 0,
+    device: str = "cpu",
+    resume: bool = False,
+    ema: float | None = None,
+    checkpoint_every: int = 1000,
+    progress: bool = True,
+) -> Path:
+    """Train on ``dataset`` into ``out``; returns ``out`` (a loadable checkpoint directory).
+
+    ``config``: a full ``HacoConfig``, or a dict of overrides on the default config whose
+    cameras, history, deformation size and instructions come from the dataset. ``warmup``
+    is the fraction of ``steps`` with a linear LR ramp; ``ema`` a decay such as 0.999.
+    """
+    for name, value in (
+        ("steps", steps),
+        ("batch_size", batch_size),
+        ("checkpoint_every", checkpoint_every),
+    ):
+        if not isinstance(value, int) or value <= 0:
+            raise TrainError(f"{name} must be a positive integer, got {value!r}")
+    if ema is not None and not 0.0 < ema < 1.0:
+        raise TrainError(f"ema must be a decay in (0, 1) or None, got {ema!r}")
+    dev = resolve_device(device)
+    out = Path(out)
+    ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
+    state_path = out / STATE_FILE
+    saved = None
+    if resume and state_path.is_file():
+        saved = torch.load(state_path, map_location="cpu", weights_only=True)
+        cfg = HacoConfig.from_dict(saved["config"])
+        if config and resolve_config(config, ds) != cfg:
+            raise TrainError(
+                f"resume: the config differs from the one {state_path} was trained with; drop config="
+            )
+    else:
+        if (out / checkpoint.CONFIG_FILE).exists() or state_path.exists():
+            raise TrainError(
+                f"{out} already holds a training run: pass resume=True or choose another out"
+            )
+        cfg = resolve_config(config, ds)
+    check_dataset(cfg, ds)
+    out.mkdir(parents=True, exist_ok=True)
+
+    # data: every episode decoded once; the stats go into the checkpoint
+    windows = TrainingWindows(ds, cfg, progress=progress)
+    if saved is not None and saved["frames"] != len(windows):
+        raise TrainError(
+            f"resume: {state_path} was trained on {saved['frames']} frames, the dataset has {len(windows)}"
+        )
+
+    # model, optimizer, EMA; weight decay on matrices only (not norms, biases, gates)
+    torch.manual_seed(seed)
+    model = HacoModel(cfg).to(dev)
+    decay = [p for p in model.parameters() if p.dim() >= 2]
+    no_decay = [p for p in model.parameters() if p.dim() < 2]
+    opt = torch.optim.AdamW(
+        [
+            {"params": decay, "weight_decay": weight_decay},
+            {"params": no_decay, "weight_decay": 0.0},
+        ],
+        lr=lr,
+        betas=(0.9, 0.95),
+    )
+    ema_model = copy.deepcopy(model).requires_grad_(False) if ema is not None else None
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator(dev).manual_seed(seed)
+    start = 0
+    if saved is not None:
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        if ema_model is not None:
+            ema_model.load_state_dict(saved["ema"] if saved.get("ema") else saved["model"])
+        rng.bit_generator.state = json.loads(saved["numpy_rng"])
+        gen.set_state(saved["torch_rng"])
+        start = int(saved["step"])
+
+    warmup_steps = max(1, round(warmup * steps))
+    run = {"steps": steps, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
+           "warmup": warmup, "grad_clip": grad_clip, "seed": seed, "ema": ema,
+           "dataset": str(ds.root), "frames": len(windows)}  # fmt: skip
+    model.train()
+    bar = tqdm(total=steps, initial=start, desc="train", disable=not progress, dynamic_ncols=True)
+    smooth, t0 = None, time.perf_counter()
+    logs: dict[str, float] = {}
+    for step in range(start, steps):
+        for group in opt.param_groups:
+            group["lr"] = lr * lr_factor(step, steps, warmup_steps)
+        batch = windows.sample(batch_size, rng, dev)
+        loss, logs = model(batch, generator=gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
+        opt.step()
+        if ema_model is not None:
+            update_ema(ema_model, model, min(ema, (1 + step) / (10 + step)))
+        smooth = logs["loss"] if smooth is None else 0.98 * smooth + 0.02 * logs["loss"]
+        bar.update(1)
+        bar.set_postfix(loss=f"{smooth:.4f}", gnorm=f"{float(grad_norm):.2f}", refresh=False)
+        done = step + 1
+        if done % checkpoint_every == 0 or done == steps:
+            state = {
+                "step": done, "config": cfg.to_dict(), "frames": len(windows),
+                "model": model.state_dict(), "optimizer": opt.state_dict(),
+                "ema": ema_model.state_dict() if ema_model is not None else None,
+                "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
+            }  # fmt: skip
+            save_state(state_path, state)
+            extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run,
+                     "wall_s": time.perf_counter() - t0}  # fmt: skip
+            checkpoint.save(
+                out, ema_model if ema_model is not None else model, cfg, windows.stats, extra
+            )
+    bar.close()
+    return out
+
+
+def lr_factor(step: int, steps: int, warmup_steps: int) -> float:
+    """Linear warmup to 1 over ``warmup_steps``, then cosine decay to 0 at ``steps``."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    progress = (step - warmup_steps) / max(1, steps - warmup_steps)
+    return 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+
+@torch.no_grad()
+def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
+    for e, p in zip(ema_model.parameters(), model.parameters(), strict=True):
+        e.lerp_(p, 1.0 - decay)
+
+
+def save_state(path: Path, state: dict[str, Any]) -> None:
+    """``torch.save`` to a temporary file, then rename (a crash leaves the old state)."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def resolve_device(device: str) -> torch.device:
+    """``torch.device(device)``; a clear TrainError if CUDA is asked for and missing."""
+    try:
+        dev = torch.device(device)
+    except RuntimeError as err:
+        raise TrainError(f"bad device {device!r}: {err}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise TrainError(
+            f"device {device!r} requested but CUDA is not available (torch {torch.__version__}); use device='cpu'"
+        )
+    return dev
+
+
+def resolve_config(config: HacoConfig | Mapping[str, Any] | None, ds: Dataset) -> HacoConfig:
+    """The run's config: a ``HacoConfig`` as given (instructions filled from the dataset if
+    empty), or overrides on defaults that take cameras, history, deformation size and
+    instructions from the dataset."""
+    if isinstance(config, HacoConfig):
+        if not config.instructions:
+            return HacoConfig.from_dict({"instructions": list(ds.tasks)}, base=config)
+        return config
+    feats = ds.features
+    base = HacoConfig(
+        cameras=tuple(c for c in C.CAMERAS if feature_key(f"images/{c}") in feats),
+        history=int(feats[feature_key("tactile/wrench")]["shape"][1]),
+        deform_size=int(feats[feature_key("tactile/deform")]["shape"][-1]),
+        instructions=tuple(ds.tasks),
+    )
+    try:
+        return HacoConfig.from_dict(dict(config or {}), base=base)
+    except (TypeError, ValueError) as err:
+        raise TrainError(f"bad HACo config: {err}") from None
+
+
+def check_dataset(cfg: HacoConfig, ds: Dataset) -> None:
+    """The dataset has what the config reads: views, shapes, next state, target."""
+    feats = ds.features
+    need = [feature_key(f"images/{c}") for c in cfg.views]
+    need += [feature_key(k) for k in ("state", "tactile/wrench", "tactile/deform", "torque")]
+    need += [feature_key(k) for k in ("masks/tactile", "masks/torque")]
+    need += ["observation.state_next", "action", cfg.target_key]
+    missing = [k for k in need if k not in feats]
+    if missing:
+        raise TrainError(
+            f"dataset {ds.root} lacks {missing} that the config needs (cameras={list(cfg.views)})"
+        )
+    shapes = {
+        feature_key("tactile/wrench"): [10, cfg.history, 6],
+        feature_key("tactile/deform"): [10, cfg.deform_size, cfg.deform_size],
+        feature_key("torque"): [cfg.history, 44],
+        feature_key("state"): [130],
+        cfg.target_key: [62],
+    }
+    for key, shape in shapes.items():
+        if list(feats[key]["shape"]) != shape:
+            raise TrainError(
+                f"dataset {key} has shape {feats[key]['shape']}, the config expects {shape}"
+            )
+
+
+def parse_config(text: str | None) -> dict[str, Any]:
+    """``--config``: a JSON object, or the path of a file holding one."""
+    if not text:
+        return {}
+    path = Path(text)
+    try:
+        data = json.loads(path.read_text() if path.is_file() else text)
+    except (OSError, ValueError) as err:
+        raise TrainError(f"--config is neither a JSON object nor a JSON file: {err}") from None
+    if not isinstance(data, dict):
+        raise TrainError(f"--config must be a JSON object, got {type(data).__name__}")
+    return data
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="haco-bench train", description="Train a HACo policy.")
+    p.add_argument("--dataset", required=True, help="dataset directory (haco-bench collect)")
+    p.add_argument("--out", required=True, help="run directory: checkpoint + train_state.pt")
+    p.add_argument("--policy", default="haco", choices=["haco"], help="policy type")
+    p.add_argument("--config", default=None, help="HacoConfig overrides: JSON object or file")
+    p.add_argument("--steps", type=int, default=30_000, help="optimizer steps (the paper: 30k)")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    p.add_argument("--ema", type=float, default=None, help="EMA decay of the weights, e.g. 0.999")
+    p.add_argument("--checkpoint-every", type=int, default=1000)
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry: ``main(["--dataset", D, "--out", O, "--config", '{"d_model": 64}'])``."""
+    args = build_parser().parse_args(argv)
+    try:
+        out = train(
+            args.dataset, args.out, config=parse_config(args.config), steps=args.steps,
+            batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device,
+            resume=args.resume, ema=args.ema, checkpoint_every=args.checkpoint_every,
+            progress=not args.no_progress,
+        )  # fmt: skip
+    except HacoError as err:
+        print(f"haco-bench train: {err}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,234 @@
+"""HACo training, checkpoints and the policy, on a tiny real dataset (2 episodes × 40 steps)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from haco_bench.collect import collect
+from haco_bench.data import load_dataset
+from haco_policy import PolicyLoadError
+from haco_policy.haco import HacoPolicy, load, read_config
+from haco_policy.train import TrainError, main, train
+
+torch.set_num_threads(1)
+
+TINY = dict(
+    d_model=32, n_layers=2, n_heads=2, d_haptic=16, haptic_layers=1, image_size=16,
+    cnn_channels=[8, 16], horizon=16, rtc_max_prefix=6, rtc_prefix=4, execute_steps=8,
+    flow_steps=3, vocab_buckets=64,
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("haco") / "data"
+    collect("UnscrewCap-v0", 2, root, images=True, image_size=32, max_steps=40,
+            keep_failures=True, progress=False)  # fmt: skip
+    return load_dataset(root)
+
+
+@pytest.fixture(scope="module")
+def run(dataset, tmp_path_factory):
+    """A tiny HACo overfit on the two episodes (EMA on): the checkpoint directory."""
+    out = tmp_path_factory.mktemp("haco") / "run"
+    return train(dataset, out, config=TINY, steps=300, batch_size=32, lr=3e-3, seed=0,
+                 ema=0.99, checkpoint_every=150, progress=False)  # fmt: skip
+
+
+def frame_obs(dataset, i: int) -> dict[str, np.ndarray]:
+    """Frame i as the env observation dict it was recorded from."""
+    frame = dataset.frame(i)
+    return {
+        k.removeprefix("observation.").replace(".", "/"): v
+        for k, v in frame.items()
+        if k.startswith("observation.") and k != "observation.state_next"
+    }
+
+
+def test_tiny_dataset_is_overfit(run, dataset):
+    """Training drives the flow loss well below its start, and sampled chunks land near the
+    recorded actions (closer than the spread of the actions themselves)."""
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["policy"] == "haco" and meta["format"] == 1 and meta["extra"]["step"] == 300
+    assert meta["extra"]["loss"] < 0.45  # starts near 2.7
+    policy = load(run)
+    torch.manual_seed(0)
+    policy.reset()
+    ep = dataset.episode(1)
+    errs, spread = [], []
+    for t in (0, 10, 20, 30):
+        chunk = policy.predict_chunk(frame_obs(dataset, 40 + t))
+        n = min(16, 40 - t)
+        std = policy.norm.stats["action.std"]
+        errs.append((((chunk[:n] - ep["action"][t : t + n]) / std) ** 2).mean())
+        spread.append((((ep["action"][t : t + n] - ep["action"].mean(0)) / std) ** 2).mean())
+    assert np.mean(errs) < 0.25 * np.mean(spread), (errs, spread)
+
+
+def test_checkpoint_round_trip_gives_identical_predictions(run, dataset, tmp_path):
+    from haco_policy.haco import save
+
+    a = load(run)
+    copy = save(tmp_path / "copy", a.model, a.config, a.norm.stats, {"note": "resaved"})
+    b = load(copy)
+    obs = frame_obs(dataset, 5)
+    outs = []
+    for policy in (a, b):
+        torch.manual_seed(3)
+        policy.reset()
+        outs.append((policy.predict_chunk(obs), [policy.act(obs) for _ in range(12)]))
+    assert np.array_equal(outs[0][0], outs[1][0])
+    assert all(np.array_equal(x, y) for x, y in zip(outs[0][1], outs[1][1], strict=True))
+    assert outs[0][0].shape == (16, 62) and outs[0][0].dtype == np.float32
+
+
+def test_act_joins_chunks_through_the_committed_prefix(run, dataset):
+    """act() executes 8 steps of a chunk, then replans with the next 4 as the new chunk's
+    prefix: those 4 executed actions are exactly the old chunk's plan."""
+    policy = load(run)
+    torch.manual_seed(0)
+    policy.reset()
+    obs = frame_obs(dataset, 0)
+    first = policy._chunk(obs, None)[1]
+    torch.manual_seed(0)
+    policy.reset()
+    actions = [policy.act(frame_obs(dataset, t)) for t in range(16)]
+    assert all(a.shape == (62,) and a.dtype == np.float32 for a in actions)
+    assert np.array_equal(np.stack(actions[:8]), first[:8])
+    assert np.array_equal(np.stack(actions[8:12]), first[8:12])  # the committed prefix
+    assert not np.array_equal(np.stack(actions[12:16]), first[12:16])  # replanned
+    # predict_chunk with an explicit prefix reproduces it bit for bit
+    prefix = first[3:7] + 0.01
+    assert np.array_equal(policy.predict_chunk(obs, prefix=prefix)[:4], prefix)
+    # same seed before reset, same actions
+    torch.manual_seed(0)
+    policy.reset()
+    assert all(np.array_equal(policy.act(frame_obs(dataset, t)), actions[t]) for t in range(16))
+
+
+def test_images_are_required_only_when_trained_with(run, dataset, tmp_path):
+    """A camera policy names the missing views; a dataset without images trains a policy
+    (cameras taken from the dataset: none) that acts on image-free observations."""
+    obs = frame_obs(dataset, 0)
+    blind_obs = {k: v for k, v in obs.items() if not k.startswith("images/")}
+    with pytest.raises(
+        ValueError, match=r"lacks \['images/ego', 'images/left_wrist', 'images/right_wrist'\]"
+    ):
+        load(run).act(blind_obs)
+    root = tmp_path / "blind_data"
+    collect(
+        "UnscrewCap-v0", 1, root, images=False, max_steps=12, keep_failures=True, progress=False
+    )
+    with pytest.raises(
+        TrainError, match=r"lacks \['observation.images.ego'\] that the config needs"
+    ):
+        train(root, tmp_path / "x", config={**TINY, "cameras": ["ego"]}, steps=1, progress=False)
+    out = train(root, tmp_path / "blind", config=TINY, steps=2, batch_size=4, progress=False)
+    policy = load(out)
+    assert policy.config.views == () and policy.model.vision is None
+    assert policy.act(blind_obs).shape == (62,) and policy.act(obs).shape == (62,)
+
+
+@pytest.fixture
+def ckpt(run, tmp_path):
+    dst = tmp_path / "ckpt"
+    shutil.copytree(run, dst)
+    return dst
+
+
+def _rewrite_weights(ckpt, tensors):
+    save_file(tensors, ckpt / "model.safetensors")
+    meta = json.loads((ckpt / "config.json").read_text())
+    meta["weights_sha256"] = hashlib.sha256((ckpt / "model.safetensors").read_bytes()).hexdigest()
+    (ckpt / "config.json").write_text(json.dumps(meta))
+
+
+def test_load_errors(ckpt):
+    assert isinstance(load(ckpt), HacoPolicy)
+    weights = load_file(ckpt / "model.safetensors")
+    (ckpt / "model.safetensors").unlink()
+    with pytest.raises(PolicyLoadError, match=r"lacks model\.safetensors$"):
+        load(ckpt)
+    _rewrite_weights(ckpt, {k: v for k, v in weights.items() if not k.startswith("stats.intent")})
+    with pytest.raises(
+        PolicyLoadError, match=r"lacks normalisation stats \['intent.mean', 'intent.std'\]"
+    ):
+        load(ckpt)
+    bad = dict(weights)
+    bad["model.expert.out.weight"] = torch.zeros(3, 3)
+    _rewrite_weights(ckpt, bad)
+    with pytest.raises(
+        PolicyLoadError,
+        match=r"expert\.out\.weight has shape \[3, 3\], the config makes \[106, 32\]",
+    ):
+        load(ckpt)
+    _rewrite_weights(ckpt, weights)
+    meta = json.loads((ckpt / "config.json").read_text())
+    meta["config"]["no_cis"] = True  # a config the weights were not trained with
+    (ckpt / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="does not fit config.json"):
+        load(ckpt)
+    meta["config"]["no_cis"], meta["weights_sha256"] = False, "0" * 64
+    (ckpt / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="does not match config.json"):
+        load(ckpt)
+    meta["config"]["d_modle"] = 3
+    (ckpt / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(
+        PolicyLoadError, match=r"bad HACo config: unknown HacoConfig keys \['d_modle'\]"
+    ):
+        read_config(ckpt)
+    (ckpt / "config.json").unlink()
+    with pytest.raises(PolicyLoadError, match=r"lacks config\.json$"):
+        load(ckpt)
+    with pytest.raises(PolicyLoadError, match="is not a directory"):
+        load(ckpt / "nope")
+
+
+def test_load_overrides_inference_settings(run):
+    policy = load(run, execute_steps=4, flow_steps=2, rtc_prefix=0)
+    assert (policy.config.execute_steps, policy.model.config.flow_steps) == (4, 2)
+    with pytest.raises(PolicyLoadError, match=r"can override only .* got \['d_model'\]"):
+        load(run, d_model=8)
+    with pytest.raises(PolicyLoadError, match="bad inference settings"):
+        load(run, rtc_prefix=99)
+
+
+def test_resume_continues_from_the_saved_step(dataset, tmp_path):
+    """4 steps straight, or 2 steps then resume to 4: the same weights, bit for bit."""
+    kw = dict(config=TINY, batch_size=4, lr=1e-3, seed=1, ema=0.9, progress=False)
+    straight = train(dataset, tmp_path / "a", steps=4, checkpoint_every=2, **kw)
+    split = train(dataset, tmp_path / "b", steps=2, checkpoint_every=2, **kw)
+    state = torch.load(split / "train_state.pt", weights_only=True)
+    assert state["step"] == 2
+    with pytest.raises(TrainError, match="already holds a training run: pass resume=True"):
+        train(dataset, split, steps=4, **kw)
+    train(dataset, split, steps=4, checkpoint_every=2, resume=True, **kw)
+    a = torch.load(straight / "train_state.pt", weights_only=True)
+    b = torch.load(split / "train_state.pt", weights_only=True)
+    assert a["step"] == b["step"] == 4
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    assert all(torch.equal(a["ema"][k], b["ema"][k]) for k in a["ema"])
+    assert json.loads((split / "config.json").read_text())["extra"]["step"] == 4
+    with pytest.raises(TrainError, match="config differs"):
+        train(dataset, split, steps=6, resume=True, **{**kw, "config": {**TINY, "d_model": 64}})
+
+
+def test_train_argument_errors_and_cli(dataset, tmp_path, capsys):
+    if not torch.cuda.is_available():
+        with pytest.raises(TrainError, match="CUDA is not available"):
+            train(dataset, tmp_path / "x", config=TINY, steps=1, device="cuda", progress=False)
+    with pytest.raises(TrainError, match=r"bad HACo config: unknown HacoConfig keys \['widht'\]"):
+        train(dataset, tmp_path / "x", config={"widht": 1}, steps=1, progress=False)
+    args = ["--dataset", str(dataset.root), "--out", str(tmp_path / "cli"), "--policy", "haco",
+            "--config", json.dumps(TINY), "--steps", "2", "--batch-size", "4", "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    assert load(tmp_path / "cli").config.d_model == 32
+    assert main(args) == 2 and "already holds a training run" in capsys.readouterr().err
