@@ -232,3 +232,18 @@ def test_train_argument_errors_and_cli(dataset, tmp_path, capsys):
     assert main(args) == 0
     assert load(tmp_path / "cli").config.d_model == 32
     assert main(args) == 2 and "already holds a training run" in capsys.readouterr().err
+
+
+def test_haco_bench_evaluate_runs_a_checkpoint(run, tmp_path):
+    """The checkpoint directory as an evaluate spec: cameras on, the same rows twice."""
+    from haco_bench.eval import evaluate
+
+    kw = dict(episodes=2, max_steps=10, images=True, image_size=32, progress=False)
+    a = evaluate(str(run), "UnscrewCap-v0", out=tmp_path / "a.json", **kw)
+    b = evaluate(str(run), "UnscrewCap-v0", out=tmp_path / "b.json", **kw)
+    rows = lambda r: [
+        {k: v for k, v in e.items() if k != "wall_s"}
+        for e in r["tasks"]["HACo/UnscrewCap-v0"]["episodes"]
+    ]  # noqa: E731
+    assert [e["error"] for e in rows(a)] == [None, None] and rows(a) == rows(b)
+    assert a["settings"]["images"] is True and a["policy"]["checksum"].startswith("sha256:")
