@@ -138,6 +138,13 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
         evaluate("random", "UnscrewCap-v0", episodes=51, out=tmp_path / "r.json")
     with pytest.raises(EvalError, match="--workers must be a positive integer"):
         evaluate("random", "UnscrewCap-v0", workers=0, out=tmp_path / "r.json")
+    with pytest.raises(EvalError, match="--device must be cpu or cuda"):
+        evaluate("random", "UnscrewCap-v0", device="tpu", out=tmp_path / "r.json")
+    import torch
+
+    if not torch.cuda.is_available():
+        with pytest.raises(EvalError, match="sees no CUDA device"):
+            evaluate("random", "UnscrewCap-v0", device="cuda", out=tmp_path / "r.json")
     assert main(["evaluate", "--policy", "random", "--task", "Nope-v0", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("haco-bench: error: unknown task") and "\n" not in err
