@@ -38,7 +38,7 @@ def _view(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from haco_bench.demo import run_demo
 
-    return run_demo(out=args.out)
+    return run_demo(out=args.out, policy=args.policy, episodes=args.episodes)
 
 
 def _collect(args: argparse.Namespace) -> int:
@@ -153,8 +153,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("view", help="open dm-control's interactive viewer on a task")
     p.add_argument("--task", required=True, help="task id, e.g. UnscrewCap-v0")
     p.set_defaults(func=_view)
-    p = sub.add_parser("demo", help="run the bundled demo and write its artifacts")
+    p = sub.add_parser(
+        "demo", help="evaluate the bundled HACo policy on UnscrewCap (table, video, plots)"
+    )
     p.add_argument("--out", default="demo_out", help="output directory")
+    p.add_argument("--policy", default=None, help="another policy spec (default: the bundled one)")
+    p.add_argument("--episodes", type=int, default=4, help="episodes (default 4)")
     p.set_defaults(func=_demo)
     p = sub.add_parser(
         "collect",

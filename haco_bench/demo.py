@@ -1,75 +1,57 @@
-"""`haco-bench demo`: UnscrewCap solved by the compliance-regulated scripted expert.
+"""`haco-bench demo` (what `make demo` runs): the bundled HACo policy evaluated on UnscrewCap.
 
-Until the bundled HACo policy exists (a later issue) the demo runs `expert`: the task's
-force-blind plan (press-and-turn regrasp cycles, then a scissor lift; its poses go
-through the cap) regulated by the compliance layer (arm admittance + fingertip-force
-QP). It writes the three-view mosaic, an animated GIF of the episode, and a JSON summary
-with the outcome, fingertip forces and thread state.
+It evaluates ``assets/policies/haco-unscrew-cap`` (trained on 100 expert episodes; see
+that directory's README) with `haco_bench.eval.evaluate` on the first ``episodes`` eval
+seeds of HACo/UnscrewCap-v0 (never trained on), cameras on, and writes into ``out``:
+``scene.png`` (the three views at reset), ``result.json`` (the evaluation result), a video
+of the first episode and a force/torque plot of every episode (``result/videos``,
+``result/plots``), then prints the success table. ``--policy`` evaluates another spec
+the same way (e.g. ``expert``).
 """
 
 from __future__ import annotations
 
-import json
+import os
 import time
 from pathlib import Path
 
-import imageio.v3 as iio
-import numpy as np
+BUNDLED = "haco-unscrew-cap"
+TASK = "UnscrewCap-v0"
 
 
-def run_demo(out: str = "demo_out", seed: int = 1, frame_every: int = 4) -> int:
+def bundled_policy() -> Path:
+    from haco_bench.paths import assets_dir
+
+    return assets_dir() / "policies" / BUNDLED
+
+
+def run_demo(out: str = "demo_out", policy: str | None = None, episodes: int = 4) -> int:
     import gymnasium as gym
-    from tqdm import tqdm
+    import imageio.v3 as iio
 
     import haco_bench
-    from haco_policy import load_policy
+    from haco_bench.eval import evaluate
+    from haco_bench.eval.report import format_table
 
     gym.register_envs(haco_bench)
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    env = gym.make("HACo/UnscrewCap-v0", render_mode="rgb_array")
-    obs, info = env.reset(seed=seed)
-    print(f"HACo/UnscrewCap-v0 (seed {seed}): {info['instruction']}")
-    frames = [env.render()]
-    iio.imwrite(out_dir / "scene.png", frames[0])
-    policy = load_policy("expert", env=env)
-    policy.reset()
-    forces, steps = [], 0
-    t0 = time.perf_counter()
-    with tqdm(desc="expert", unit="step") as bar:
-        while True:
-            obs, reward, terminated, truncated, info = env.step(policy.act(obs))
-            steps += 1
-            bar.update()
-            forces.append(info["fingertip_force"])
-            if steps % frame_every == 0:
-                frames.append(env.render())
-            if terminated or truncated:
-                break
-    wall = time.perf_counter() - t0
-    frames.append(env.render())
-    iio.imwrite(out_dir / "episode.gif", np.stack(frames), duration=1000 * frame_every / 20, loop=0)
-    forces = np.array(forces)
-    active = forces[forces.max(axis=1) > 0.05]
-    summary = {
-        "task": "HACo/UnscrewCap-v0",
-        "seed": seed,
-        "steps": steps,
-        "sim_s": round(steps * env.unwrapped.dt, 2),
-        "wall_s": round(wall, 2),
-        "cap_turns": round(info["task/cap_turns"], 3),
-        "thread_released": bool(info["task/released"]),
-        "cap_lift_m": round(info["task/cap_lift_m"], 3),
-        "success": info["success"],
-        "failure": info["failure"],
-        "mean_active_fingertip_force_n": round(float(active[active > 0.05].mean()), 2)
-        if active.size
-        else 0.0,
-        "peak_fingertip_force_n": round(float(forces.max()), 2),
-        "policy": "expert (scripted plan + compliance layer)",
-    }
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(json.dumps(summary, indent=2))
-    print(f"wrote {out_dir}/scene.png, {out_dir}/episode.gif, {out_dir}/summary.json")
+    spec = policy or str(bundled_policy())
+    env = gym.make(f"HACo/{TASK}", cameras=(), render_mode="rgb_array")
+    _, info = env.reset(seed=0)
+    iio.imwrite(out_dir / "scene.png", env.render())
     env.close()
+    print(f"HACo/{TASK}: {info['instruction']}")
+    print(f"policy {spec}: {episodes} episodes on the task's eval seeds")
+    t0 = time.perf_counter()
+    result = evaluate(
+        spec, TASK, episodes=episodes, workers=min(2, os.cpu_count() or 1),
+        out=out_dir / "result.json", video=1, plots=True,
+        command=["haco-bench", "demo", "--out", str(out)] + (["--policy", policy] if policy else []),
+    )  # fmt: skip
+    print(format_table(result))
+    rows = result["tasks"][f"HACo/{TASK}"]["episodes"]
+    arts = [out_dir / a for r in rows for a in r["artifacts"].values()]
+    print(f"wrote {out_dir / 'scene.png'}, {out_dir / 'result.json'} and {len(arts)} artifacts "
+          f"under {out_dir / 'result'} in {time.perf_counter() - t0:.0f} s")  # fmt: skip
     return 0
