@@ -26,6 +26,7 @@ from haco_bench.eval.metrics import EpisodeMeter
 from haco_bench.sim import constants as C
 
 POLICY_ERROR = "policy_error"
+BUILTIN = ("expert", "expert-nominal", "random")  # numpy-only policies
 TIMEOUT = "timeout"
 VIDEO_SIZE = 160  # px per view in the video mosaic
 VIDEO_EVERY = 2  # one video frame every 2 control steps (10 fps at 20 Hz: real time)
@@ -63,10 +64,15 @@ def _check_action(action: Any) -> np.ndarray:
     return a
 
 
-def _seed_globals(seed: int) -> None:
+def _seed_globals(seed: int, policy: str) -> None:
+    """Seed numpy's and torch's global generators. torch is imported first for every
+    policy that may use it: seeding only an already imported torch left the first episode
+    of each worker process unseeded, so results depended on how episodes met workers."""
     np.random.seed(seed % 2**32)
-    if "torch" in sys.modules:
-        sys.modules["torch"].manual_seed(seed)
+    if policy not in BUILTIN or "torch" in sys.modules:
+        import torch
+
+        torch.manual_seed(seed)
 
 
 def run_episode(job: EpisodeJob) -> dict[str, Any]:
@@ -96,11 +102,11 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
     torques: list[np.ndarray] = []
     success, failure, error, info = False, None, None, {}
     try:
-        _seed_globals(job.seed)
+        _seed_globals(job.seed, job.policy)
         obs, info = env.reset(seed=int(job.seed))
         try:
             kwargs: dict[str, Any] = {"seed": int(job.seed)} if job.policy == "random" else {}
-            if job.policy not in ("expert", "expert-nominal", "random"):
+            if job.policy not in BUILTIN:
                 kwargs["device"] = job.device
             policy = load_policy(job.policy, env=env, **kwargs)
             policy.reset()

@@ -35,11 +35,10 @@ from typing import Any
 from haco_bench import provenance as _provenance
 from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import HacoError
-from haco_bench.eval.episode import EpisodeJob, run_episode
+from haco_bench.eval.episode import BUILTIN, EpisodeJob, run_episode
 from haco_bench.eval.metrics import summarize
 from haco_bench.eval.schema import SCHEMA, SCHEMA_VERSION
 
-BUILTIN_NO_IMAGES = ("expert", "expert-nominal", "random")  # they never look at cameras
 BACKENDS = ("process", "ray")
 PARTIAL_FORMAT = 1
 
@@ -91,7 +90,7 @@ def _probe_policy(policy: str, task: str, device: str) -> None:
     env = make_env(task, (), 32)
     try:
         env.reset(seed=0)
-        kwargs = {} if policy in BUILTIN_NO_IMAGES else {"device": device}
+        kwargs = {} if policy in BUILTIN else {"device": device}
         try:
             load_policy(policy, env=env, **kwargs)
         except HacoError as err:
@@ -258,7 +257,7 @@ def evaluate(
         except ImportError:
             raise EvalError("--backend ray needs Ray: pip install 'haco-bench[ray]'") from None
     _probe_policy(policy, names[0], device)
-    images = policy not in BUILTIN_NO_IMAGES if images is None else bool(images)
+    images = policy not in BUILTIN if images is None else bool(images)
     out = Path(out)
     art = out.with_suffix("") if out.suffix == ".json" else out.with_name(out.name + "_artifacts")
     seeds = {t: (spec.eval_seed_start if seed is None else seed) for t, spec in specs.items()}
