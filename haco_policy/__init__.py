@@ -1,4 +1,4 @@
-"""Policies for HACo-Bench: the policy interface and loader (the HACo model comes later)."""
+"""Policies for HACo-Bench: the policy interface and loader; the HACo model in `haco_policy.haco`."""
 
 from haco_policy.api import Policy, PolicyLoadError, load_policy
 
