@@ -42,7 +42,7 @@ from typing import Any
 
 from haco_bench import provenance as _provenance
 from haco_bench.data import layout
-from haco_bench.errors import CorruptDataset, HacoError
+from haco_bench.errors import CorruptDataset, HacoError, require_int
 from haco_bench.expert.recorder import MODES, TIMEOUT, env_id_of, record_episode
 from haco_bench.parallel import in_order
 from haco_bench.sim import constants as C
@@ -212,13 +212,6 @@ def _exclusive(root: Path) -> Iterator[None]:
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def _positive(name: str, value: Any, allow_none: bool = False) -> None:
-    if allow_none and value is None:
-        return
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise CollectError(f"{name} must be a positive integer, got {value!r}")
-
-
 # -------------------------------------------------------------------------------- collect
 def collect(
     task: str,
@@ -248,10 +241,10 @@ def collect(
     from haco_bench.envs.base import HACoEnv
 
     t0 = time.perf_counter()
-    _positive("--episodes", episodes)
-    _positive("--workers", workers)
-    _positive("--image-size", image_size)
-    _positive("--max-steps", max_steps, allow_none=True)
+    require_int("--episodes", episodes, CollectError)
+    require_int("--workers", workers, CollectError)
+    require_int("--image-size", image_size, CollectError)
+    require_int("--max-steps", max_steps, CollectError, allow_none=True)
     if mode not in MODES:
         raise CollectError(f"--mode must be one of {list(MODES)}, got {mode!r}")
     from haco_bench.cli import _resolve_task

@@ -20,3 +20,24 @@ class UnknownTask(HacoError, KeyError):
 
 class CorruptDataset(HacoError, ValueError):
     """A dataset on disk that is missing files, unreadable, or inconsistent with its meta."""
+
+
+def one_line(err: BaseException, *, with_type: bool = False) -> str:
+    """``err``'s message on one line (whitespace collapsed), optionally after its type name;
+    the type name alone when the message is empty."""
+    text = " ".join(str(err).split())
+    if not text:
+        return type(err).__name__
+    return f"{type(err).__name__}: {text}" if with_type else text
+
+
+def require_int(
+    name: str, value: object, error: type[Exception], *, minimum: int = 1, allow_none: bool = False
+) -> None:
+    """Raise ``error`` unless ``value`` is an int (not a bool) >= ``minimum`` (1 or 0), or
+    None when ``allow_none``."""
+    if allow_none and value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        kind = "a positive" if minimum >= 1 else "a non-negative"
+        raise error(f"{name} must be {kind} integer, got {value!r}")

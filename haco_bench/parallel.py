@@ -17,7 +17,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -54,6 +54,25 @@ def worker_environ(extra: dict[str, str] | None = None) -> Iterator[None]:
                 os.environ[k] = v
 
 
+def ordered(
+    submit: Callable[[Any], Any], fetch: Callable[[Any], Any], jobs: Iterable[Any], window: int
+) -> Iterator[Any]:
+    """``fetch(submit(job))`` of every job, in job order, with at most ``window`` jobs
+    submitted ahead of the one awaited (the pool here, Ray tasks in haco_bench.eval)."""
+    pending: deque = deque()
+    queue = iter(jobs)
+    for job in queue:
+        pending.append(submit(job))
+        if len(pending) >= window:
+            break
+    while pending:
+        result = fetch(pending.popleft())
+        for job in queue:  # refill the window before the caller uses the result
+            pending.append(submit(job))
+            break
+        yield result
+
+
 def in_order(
     fn: Callable[..., Any],
     jobs: Sequence[tuple],
@@ -70,18 +89,8 @@ def in_order(
             workers, initializer=_init_worker, initargs=(os.getpid(),)
         )
     try:
-        pending: deque = deque()
-        queue = iter(jobs)
-        for job in queue:
-            pending.append(pool.apply_async(fn, job))
-            if len(pending) >= 2 * workers:
-                break
-        while pending:
-            result = pending.popleft().get()
-            for job in queue:  # refill the window before the caller uses the result
-                pending.append(pool.apply_async(fn, job))
-                break
-            yield result
+        submit = lambda job: pool.apply_async(fn, job)  # noqa: E731
+        yield from ordered(submit, lambda r: r.get(), jobs, 2 * workers)
         pool.close()
         pool.join()
     finally:

@@ -29,7 +29,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from haco_bench.errors import HacoError
+from haco_bench.errors import HacoError, one_line
 
 
 @runtime_checkable
@@ -37,6 +37,9 @@ class Policy(Protocol):
     def reset(self) -> None: ...
 
     def act(self, obs: dict) -> np.ndarray: ...
+
+
+BUILTIN_POLICIES = ("expert", "expert-nominal", "random")  # numpy only, bound to an env
 
 
 class PolicyLoadError(HacoError, ValueError):
@@ -125,9 +128,8 @@ def checkpoint_config(path: str | Path) -> dict:
     try:
         config = json.loads((root / "config.json").read_text())
     except (OSError, ValueError) as err:
-        line = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise PolicyLoadError(
-            f"checkpoint {root}: config.json is not valid JSON ({line})"
+            f"checkpoint {root}: config.json is not valid JSON ({one_line(err)})"
         ) from None
     if not isinstance(config, dict) or config.get("policy") not in CHECKPOINT_LOADERS:
         kind = config.get("policy") if isinstance(config, dict) else None
@@ -162,7 +164,7 @@ def policy_checksum(spec: str) -> str:
         for f in sorted(p for p in Path(spec).rglob("*") if p.is_file()):
             h.update(f.relative_to(spec).as_posix().encode() + b"\0" + f.read_bytes())
         return "sha256:" + h.hexdigest()
-    if spec in ("expert", "expert-nominal", "random"):
+    if spec in BUILTIN_POLICIES:
         import haco_bench.expert
 
         files = [Path(__file__)]

@@ -19,9 +19,9 @@ from __future__ import annotations
 
 import argparse
 import copy
+import io
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -33,6 +33,7 @@ import torch
 from tqdm import tqdm
 
 from haco_bench.data import Dataset, feature_key, load_dataset
+from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import HacoError
 from haco_bench.sim import constants as C
 from haco_policy.haco import checkpoint
@@ -189,10 +190,10 @@ def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float)
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
-    """``torch.save`` to a temporary file, then rename (a crash leaves the old state)."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    """``torch.save`` written atomically (a crash leaves the old state)."""
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def resolve_device(device: str) -> torch.device:

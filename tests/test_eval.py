@@ -77,7 +77,7 @@ def test_results_are_the_same_whatever_the_number_of_workers(tmp_path):
 @pytest.mark.parametrize(
     ("factory", "error"),
     [
-        ("fake_policies:nan_at_3", "non-finite entries at [5]"),
+        ("fake_policies:nan_at_3", "non-finite values (NaN/inf) at indices [5]"),
         ("fake_policies:wrong_shape", "shape (40,), expected (62,)"),
         ("fake_policies:raises_in_act", "RuntimeError: policy exploded"),
     ],

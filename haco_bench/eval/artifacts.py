@@ -9,10 +9,13 @@ temporary name and renamed, so a crash never leaves a truncated mp4 or PNG behin
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
 import numpy as np
+
+from haco_bench.data.layout import atomic_write_bytes
 
 # left hand in blues, right hand in reds: thumb..pinky from dark to light
 PAD_COLOURS = [
@@ -80,15 +83,13 @@ class EpisodeVideo:
         dt: float,
         safe_force_n: float,
         fps: int,
-        every: int,
     ) -> None:
         self.path, self.title, self.max_steps, self.dt = Path(path), title, max_steps, dt
-        self.safe, self.fps, self.every = safe_force_n, fps, every
+        self.safe, self.fps = safe_force_n, fps
         self.f_max = max(2.5 * safe_force_n, 10.0)
         self.writer: VideoWriter | None = None
         self.strip = None
         self.last_xy: list[tuple[float, float]] | None = None
-        self.frame: np.ndarray | None = None
 
     def _new_strip(self, width: int):
         from PIL import Image, ImageDraw
@@ -142,7 +143,6 @@ class EpisodeVideo:
         if self.writer is None:
             self.writer = VideoWriter(self.path, width=w, height=h + STRIP_H, fps=self.fps)
         self.writer.write(frame)
-        self.frame = mosaic
 
     def finish(self, step: int, mosaic: np.ndarray, outcome: str, failed: bool) -> Path | None:
         """Burn the outcome into one second of final frames and close the file."""
@@ -195,8 +195,8 @@ def plot_episode(
     if failure_step is not None:
         for ax in (ax_f, ax_t):
             ax.axvline(failure_step * dt, color="r", lw=1)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fig.savefig(tmp, format="png", dpi=100)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=100)
     plt.close(fig)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, png.getvalue())
     return path

@@ -22,12 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from haco_bench.control.actions import validate_action
+from haco_bench.errors import one_line
 from haco_bench.eval.metrics import EpisodeMeter
+from haco_bench.expert.recorder import TIMEOUT
 from haco_bench.sim import constants as C
+from haco_policy.api import BUILTIN_POLICIES
 
 POLICY_ERROR = "policy_error"
-BUILTIN = ("expert", "expert-nominal", "random")  # numpy-only policies
-TIMEOUT = "timeout"
 VIDEO_SIZE = 160  # px per view in the video mosaic
 VIDEO_EVERY = 2  # one video frame every 2 control steps (10 fps at 20 Hz: real time)
 
@@ -46,22 +48,11 @@ class EpisodeJob:
     plot: str | None = None  # png path, or None
 
 
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return f"{type(err).__name__}: {text}" if text else type(err).__name__
-
-
-def _check_action(action: Any) -> np.ndarray:
-    a = np.asarray(action)
-    if a.shape != (62,):
-        raise ValueError(f"action has shape {a.shape}, expected (62,)")
-    if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
-        raise ValueError(f"action has dtype {a.dtype}, expected a real float array")
-    a = a.astype(np.float32)
-    bad = np.flatnonzero(~np.isfinite(a))
-    if bad.size:
-        raise ValueError(f"action has non-finite entries at {bad[:8].tolist()}")
-    return a
+def policy_kwargs(policy: str, seed: int, device: str) -> dict[str, Any]:
+    """What ``load_policy`` gets besides the env: random's seed, a learned policy's device."""
+    if policy == "random":
+        return {"seed": int(seed)}
+    return {} if policy in BUILTIN_POLICIES else {"device": device}
 
 
 def _seed_globals(seed: int, policy: str) -> None:
@@ -69,7 +60,7 @@ def _seed_globals(seed: int, policy: str) -> None:
     policy that may use it: seeding only an already imported torch left the first episode
     of each worker process unseeded, so results depended on how episodes met workers."""
     np.random.seed(seed % 2**32)
-    if policy not in BUILTIN or "torch" in sys.modules:
+    if policy not in BUILTIN_POLICIES or "torch" in sys.modules:
         import torch
 
         torch.manual_seed(seed)
@@ -96,7 +87,6 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
         video = EpisodeVideo(
             job.video, title=title, max_steps=max_steps, dt=base.dt,
             safe_force_n=spec.safe_force_n, fps=round(spec.control_hz / VIDEO_EVERY),
-            every=VIDEO_EVERY,
         )  # fmt: skip
     forces: list[np.ndarray] = []
     torques: list[np.ndarray] = []
@@ -105,20 +95,18 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
         _seed_globals(job.seed, job.policy)
         obs, info = env.reset(seed=int(job.seed))
         try:
-            kwargs: dict[str, Any] = {"seed": int(job.seed)} if job.policy == "random" else {}
-            if job.policy not in BUILTIN:
-                kwargs["device"] = job.device
+            kwargs = policy_kwargs(job.policy, job.seed, job.device)
             policy = load_policy(job.policy, env=env, **kwargs)
             policy.reset()
         except Exception as err:  # noqa: BLE001  (any policy fault is the policy's failure)
-            failure, error = POLICY_ERROR, _one_line(err)
+            failure, error = POLICY_ERROR, one_line(err, with_type=True)
         if video is not None:
             video.add(0, env.render(), np.zeros(10))
         while failure is None:
             try:
-                action = _check_action(policy.act(obs))
+                action = validate_action(policy.act(obs))  # env.step's own check
             except Exception as err:  # noqa: BLE001
-                failure, error = POLICY_ERROR, _one_line(err)
+                failure, error = POLICY_ERROR, one_line(err, with_type=True)
                 break
             obs, _, terminated, truncated, info = env.step(action)
             meter.update(info)

@@ -34,10 +34,11 @@ from typing import Any
 
 from haco_bench import provenance as _provenance
 from haco_bench.data.layout import atomic_write_bytes
-from haco_bench.errors import HacoError
-from haco_bench.eval.episode import BUILTIN, EpisodeJob, run_episode
+from haco_bench.errors import HacoError, one_line, require_int
+from haco_bench.eval.episode import EpisodeJob, policy_kwargs, run_episode
 from haco_bench.eval.metrics import summarize
 from haco_bench.eval.schema import SCHEMA, SCHEMA_VERSION
+from haco_policy.api import BUILTIN_POLICIES, policy_checksum
 
 BACKENDS = ("process", "ray")
 PARTIAL_FORMAT = 1
@@ -63,14 +64,6 @@ def resolve_tasks(tasks: str | Sequence[str]) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-def _positive(name: str, value: Any, *, zero: bool = False, none: bool = False) -> None:
-    if none and value is None:
-        return
-    if isinstance(value, bool) or not isinstance(value, int) or value < (0 if zero else 1):
-        kind = "a non-negative" if zero else "a positive"
-        raise EvalError(f"{name} must be {kind} integer, got {value!r}")
-
-
 def _check_device(device: str) -> None:
     if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
         raise EvalError(f"--device must be cpu or cuda, got {device!r}")
@@ -90,16 +83,13 @@ def _probe_policy(policy: str, task: str, device: str) -> None:
     env = make_env(task, (), 32)
     try:
         env.reset(seed=0)
-        kwargs = {} if policy in BUILTIN else {"device": device}
         try:
-            load_policy(policy, env=env, **kwargs)
+            load_policy(policy, env=env, **policy_kwargs(policy, 0, device))
         except HacoError as err:
             raise EvalError(f"policy {policy!r} cannot be loaded: {err}") from None
         except Exception as err:  # noqa: BLE001  (a factory's own exception)
-            line = " ".join(str(err).split())
-            raise EvalError(
-                f"policy {policy!r} cannot be loaded: {type(err).__name__}: {line}"
-            ) from None
+            line = one_line(err, with_type=True)
+            raise EvalError(f"policy {policy!r} cannot be loaded: {line}") from None
     finally:
         env.close()
 
@@ -127,30 +117,16 @@ def _process_backend(jobs: list[EpisodeJob], workers: int) -> Iterator[dict[str,
 
 
 def _ray_backend(jobs: list[EpisodeJob], workers: int) -> Iterator[dict[str, Any]]:
-    try:
-        import ray
-    except ImportError:
-        raise EvalError(
-            "--backend ray needs Ray: pip install 'haco-bench[ray]' (or pip install ray)"
-        ) from None
+    import ray  # evaluate() checked that it imports
+
+    from haco_bench.parallel import ordered
+
     if not ray.is_initialized():
         address = os.environ.get("RAY_ADDRESS")
         ray.init(address=address, num_cpus=None if address else workers,
                  include_dashboard=False, log_to_driver=False)  # fmt: skip
     task = ray.remote(num_cpus=1)(run_episode)
-    window = max(2 * workers, 1)
-    pending: list = []
-    queue = iter(jobs)
-    for job in queue:
-        pending.append(task.remote(job))
-        if len(pending) >= window:
-            break
-    while pending:
-        row = ray.get(pending.pop(0))
-        for job in queue:
-            pending.append(task.remote(job))
-            break
-        yield row
+    yield from ordered(task.remote, ray.get, jobs, 2 * workers)
 
 
 # ----------------------------------------------------------------------------- resume
@@ -183,14 +159,8 @@ def _load_partial(path: Path, header: dict[str, Any]) -> dict[tuple[str, int], d
 
 class _PartialLog:
     def __init__(self, path: Path, header: dict[str, Any], rows: list[dict]) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "w") as f:  # rewrite: drops a cut last line of a crashed run
-            for obj in (header, *rows):
-                f.write(json.dumps(obj) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        text = "".join(json.dumps(obj) + "\n" for obj in (header, *rows))
+        atomic_write_bytes(path, text.encode())  # rewrite: drops a crashed run's cut line
         self.path, self.f = path, open(path, "a")
 
     def add(self, row: dict) -> None:
@@ -235,12 +205,12 @@ def evaluate(
 
     t0 = time.perf_counter()
     names = resolve_tasks(tasks)
-    _positive("--episodes", episodes)
-    _positive("--workers", workers)
-    _positive("--video", video, zero=True)
-    _positive("--seed", seed, zero=True, none=True)
-    _positive("--image-size", image_size)
-    _positive("--max-steps", max_steps, none=True)
+    require_int("--episodes", episodes, EvalError)
+    require_int("--workers", workers, EvalError)
+    require_int("--video", video, EvalError, minimum=0)
+    require_int("--seed", seed, EvalError, minimum=0, allow_none=True)
+    require_int("--image-size", image_size, EvalError)
+    require_int("--max-steps", max_steps, EvalError, allow_none=True)
     if backend not in BACKENDS:
         raise EvalError(f"--backend must be one of {list(BACKENDS)}, got {backend!r}")
     _check_device(device)
@@ -257,7 +227,7 @@ def evaluate(
         except ImportError:
             raise EvalError("--backend ray needs Ray: pip install 'haco-bench[ray]'") from None
     _probe_policy(policy, names[0], device)
-    images = policy not in BUILTIN if images is None else bool(images)
+    images = policy not in BUILTIN_POLICIES if images is None else bool(images)
     out = Path(out)
     art = out.with_suffix("") if out.suffix == ".json" else out.with_name(out.name + "_artifacts")
     seeds = {t: (spec.eval_seed_start if seed is None else seed) for t, spec in specs.items()}
@@ -281,7 +251,7 @@ def evaluate(
         for t in names
         for i in range(episodes)
     ]
-    checksum = _policy_checksum(policy)
+    checksum = policy_checksum(policy)
     settings = {
         "episodes": episodes, "seed": seed, "images": images, "image_size": image_size,
         "max_steps": max_steps, "device": device, "video": video, "plots": plots,
@@ -349,12 +319,6 @@ def evaluate(
     atomic_write_bytes(out, (json.dumps(result, indent=2) + "\n").encode())
     partial.unlink(missing_ok=True)
     return result
-
-
-def _policy_checksum(policy: str) -> str:
-    from haco_policy.api import policy_checksum
-
-    return policy_checksum(policy)
 
 
 def _relative(path: str, root: Path) -> str:

@@ -46,7 +46,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from haco_bench.errors import HacoError
+from haco_bench.errors import HacoError, one_line
 
 SCHEMA = "haco-bench/eval-result"
 SCHEMA_VERSION = 1
@@ -66,8 +66,7 @@ def load_result(path: str | Path) -> dict[str, Any]:
     try:
         result = json.loads(path.read_text())
     except (OSError, ValueError) as err:
-        line = " ".join(str(err).split())
-        raise ResultError(f"{path}: not a readable JSON file ({line})") from None
+        raise ResultError(f"{path}: not a readable JSON file ({one_line(err)})") from None
     if not isinstance(result, dict) or result.get("schema") != SCHEMA:
         raise ResultError(f"{path}: not a {SCHEMA} file")
     if result.get("schema_version") != SCHEMA_VERSION:

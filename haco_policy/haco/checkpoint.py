@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +23,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from haco_bench.data.layout import atomic_write_bytes
+from haco_bench.errors import one_line
 from haco_policy.api import PolicyLoadError
 from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.model import HacoModel
@@ -35,16 +36,6 @@ FORMAT = 1
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
 INFERENCE_FIELDS = ("flow_steps", "execute_steps", "rtc_prefix")  # free of the weights
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and a rename (never half a file)."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def save(
@@ -65,7 +56,7 @@ def save(
         f"stats.{k}": torch.from_numpy(np.asarray(stats[k], np.float32).copy()) for k in STAT_NAMES
     }
     blob = st_save(tensors, metadata={"policy": POLICY, "format": str(FORMAT)})
-    atomic_write(out / WEIGHTS_FILE, blob)
+    atomic_write_bytes(out / WEIGHTS_FILE, blob)
     meta = {
         "policy": POLICY,
         "format": FORMAT,
@@ -73,7 +64,7 @@ def save(
         "weights_sha256": hashlib.sha256(blob).hexdigest(),
         "extra": extra or {},
     }
-    atomic_write(out / CONFIG_FILE, (json.dumps(meta, indent=2) + "\n").encode())
+    atomic_write_bytes(out / CONFIG_FILE, (json.dumps(meta, indent=2) + "\n").encode())
     return out
 
 
@@ -86,7 +77,7 @@ def read_config(directory: str | Path) -> tuple[HacoConfig, dict[str, Any]]:
     try:
         meta = json.loads(path.read_text())
     except (OSError, ValueError) as err:
-        raise PolicyLoadError(f"{path} is not valid JSON: {_line(err)}") from None
+        raise PolicyLoadError(f"{path} is not valid JSON: {one_line(err)}") from None
     if not isinstance(meta, dict) or meta.get("policy") != POLICY:
         got = meta.get("policy") if isinstance(meta, dict) else type(meta).__name__
         raise PolicyLoadError(
@@ -99,7 +90,7 @@ def read_config(directory: str | Path) -> tuple[HacoConfig, dict[str, Any]]:
     try:
         config = HacoConfig.from_dict(meta.get("config", {}))
     except (TypeError, ValueError) as err:
-        raise PolicyLoadError(f"{path} holds a bad HACo config: {_line(err)}") from None
+        raise PolicyLoadError(f"{path} holds a bad HACo config: {one_line(err)}") from None
     return config, meta
 
 
@@ -124,7 +115,7 @@ def load(
     try:
         config = dataclasses.replace(config, **inference)
     except ValueError as err:
-        raise PolicyLoadError(f"bad inference settings {inference}: {_line(err)}") from None
+        raise PolicyLoadError(f"bad inference settings {inference}: {one_line(err)}") from None
     path = root / WEIGHTS_FILE
     if not path.is_file():
         raise PolicyLoadError(f"checkpoint {root} lacks {WEIGHTS_FILE}")
@@ -137,7 +128,9 @@ def load(
     try:
         tensors = st_load(blob)
     except (SafetensorError, ValueError, RuntimeError) as err:
-        raise PolicyLoadError(f"{path} is not a readable safetensors file: {_line(err)}") from None
+        raise PolicyLoadError(
+            f"{path} is not a readable safetensors file: {one_line(err)}"
+        ) from None
     stats = {k[len("stats.") :]: v.numpy() for k, v in tensors.items() if k.startswith("stats.")}
     lacking = [k for k in STAT_NAMES if k not in stats]
     if lacking:
@@ -160,8 +153,3 @@ def load(
             )
     model.load_state_dict(weights)
     return HacoPolicy(model, stats, device=device, instruction=instruction)
-
-
-def _line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text or type(err).__name__
