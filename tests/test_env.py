@@ -71,7 +71,7 @@ def test_check_env_and_spaces(env_id: str) -> None:
         for key in ("success", "failure", "excess_force", "instruction", "action_clipped"):
             assert key in info, key
         if terminated or truncated:
-            env.reset()
+            obs, info = env.reset()
     # state layout: the EE poses in the state are the EE sites' poses (world frame)
     u = env.unwrapped
     for k, site in enumerate(C.EE_SITES):

@@ -237,6 +237,7 @@ class HACoEnv(gym.Env):
         views = {}
         for cam in cameras:
             r.update_scene(self.data, camera=cam)
+            self.task.decorate(self.model, self.data, r.scene)
             views[cam] = r.render().copy()
         return views
 

@@ -16,7 +16,10 @@ from haco_bench.sim.scene import new_spec
 from haco_bench.tasks.spec import TaskSpec, load_spec
 
 # Task name -> "module:Class"; a module is imported only when its task is made.
-TASKS = {"unscrew_cap": "haco_bench.tasks.unscrew_cap:UnscrewCap"}
+TASKS = {
+    "unscrew_cap": "haco_bench.tasks.unscrew_cap:UnscrewCap",
+    "draw_balloon": "haco_bench.tasks.draw_balloon:DrawBalloon",
+}
 
 
 @dataclasses.dataclass
@@ -58,6 +61,9 @@ class Task(abc.ABC):
     def after_step(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:  # noqa: B027
         """Runtime physics events at a control step (e.g. a thread running out); none by
         default."""
+
+    def decorate(self, model: mujoco.MjModel, data: mujoco.MjData, scene: mujoco.MjvScene) -> None:  # noqa: B027
+        """Add task marks (e.g. ink) to a scene about to be rendered; none by default."""
 
     @abc.abstractmethod
     def evaluate(self, model: mujoco.MjModel, data: mujoco.MjData) -> TaskStatus:

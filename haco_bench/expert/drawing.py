@@ -1,0 +1,126 @@
+"""Scripted, force-blind motions of DrawBalloon: cup the balloon, draw strokes on it.
+
+`balloon_brace` presses the left index and middle fingertips down on the balloon's
+upper +y side, holding it on its stand (a pose that goes through the skin). `draw_strokes`
+moves the marker the right hand holds so that its tip runs along each stroke on the
+balloon's surface, ``depth_m`` below the skin (through it): the force that makes is
+whatever the skin and the arm give (force-blind, as a retargeted operator pose). The tip
+is steered through the hand: each target for the tip is turned into an EE target with
+the tip's current offset from the EE (the marker's pose in the grasp, measured, not
+assumed), the hand's orientation held.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from haco_bench.control import mat_to_rot6d
+from haco_bench.expert.motions import BRACE_POINT, BRACE_ROT, hold_action, scissor_hand_q
+from haco_bench.sim.robot import EE_POS
+
+
+def balloon_brace(
+    env, *, polar_deg: float = 40.0, depth_m: float = 0.01, steps: int = 30
+) -> Iterator[np.ndarray]:
+    """Actions that bring the left index and middle fingertips (palm down, fingers toward
+    -y, as `bottle_brace`) onto the balloon's skin ``polar_deg`` from its top on the +y
+    side and press ``depth_m`` straight down through it, holding the balloon on its stand
+    (a force-blind pose). The right hand keeps squeezing the marker."""
+    base = env.unwrapped
+    task, d = base.task, base.data
+    a = hold_action(env)
+    a[40:62] = task.initial_hand_q()[22:]
+    radius = float(base.model.geom_size[task.skin, 0])
+    phi = np.radians(polar_deg)
+    skin = d.xpos[task.balloon] + radius * np.array([0.0, np.sin(phi), np.cos(phi)])
+    touch = skin + [0.0, 0.0, -depth_m] + BRACE_ROT @ (np.asarray(EE_POS) - BRACE_POINT)
+    approach = touch + [0.0, 0.03, 0.05]
+    q = scissor_hand_q(0.0)  # index and middle straight and together: the pads face down
+    p0, q0 = a[0:3].copy(), a[18:40].copy()
+    a[3:9] = mat_to_rot6d(BRACE_ROT)
+    two_thirds = 2 * steps // 3
+    for i in range(1, two_thirds + 1):
+        a[0:3] = p0 + (approach - p0) * i / two_thirds
+        a[18:40] = q0 + (q - q0) * i / two_thirds
+        yield a.copy()
+    rest = steps - two_thirds
+    for i in range(1, rest + 1):
+        a[0:3] = approach + (touch - approach) * i / rest
+        yield a.copy()
+
+
+def _resample(points: np.ndarray, step_m: float) -> np.ndarray:
+    """A polyline (k, 3) resampled every ``step_m`` of its length (ends kept)."""
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    n = max(2, int(np.ceil(s[-1] / step_m)) + 1)
+    t = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(t, s, points[:, k]) for k in range(3)])
+
+
+def draw_strokes(
+    env, strokes_uv: list[np.ndarray], *, depth_m: float = 0.008, speed_m_s: float = 0.02,
+    hover_m: float = 0.015, travel_steps: int = 25, dwell_steps: int = 6,
+    overdraw_m: float = 0.002,
+    left: np.ndarray | None = None,
+) -> Iterator[np.ndarray]:  # fmt: skip
+    """Actions that draw each stroke (tangent-plane polylines (k, 2) at the balloon's top,
+    as `haco_bench.tasks.draw_balloon.template_strokes`) with the marker tip: hover over
+    the stroke's start, go down to ``depth_m`` under the skin, run along the stroke at
+    ``speed_m_s`` keeping that depth, lift by ``hover_m``. ``left``: the left arm and
+    hand commands to keep (e.g. the cup); default: hold."""
+    from haco_bench.tasks.draw_balloon import plane_to_sphere
+
+    base = env.unwrapped
+    task, d = base.task, base.data
+    a = hold_action(env)
+    if left is not None:
+        a[0:9], a[18:40] = left[0:9], left[18:40]
+    a[40:62] = task.initial_hand_q()[22:]  # keep squeezing the marker
+    ee_site = base._ee_sites[1]
+    step = speed_m_s * base.dt
+
+    def tip_to_ee(tip_target: np.ndarray) -> np.ndarray:
+        # the grasp's current offset of the EE from the tip (world), applied to the target
+        return tip_target + (d.site_xpos[ee_site] - d.site_xpos[task.tip_site])
+
+    def move(n: int, tip_target: np.ndarray) -> Iterator[np.ndarray]:
+        p0 = a[9:12].copy()
+        goal = tip_to_ee(tip_target)
+        for i in range(1, n + 1):
+            a[9:12] = p0 + (goal - p0) * i / n
+            yield a.copy()
+
+    def world(local: np.ndarray) -> np.ndarray:
+        """A balloon-frame point in the world now (the balloon may turn as it is drawn on)."""
+        return d.xpos[task.balloon] + d.xmat[task.balloon].reshape(3, 3) @ local
+
+    down = np.array([0.0, 0.0, -depth_m])
+    for uv in strokes_uv:
+        radius = float(base.model.geom_size[task.skin, 0])
+        # the stroke on the skin, balloon frame, and the first/last normals
+        skin = _resample(plane_to_sphere(uv, radius), step)
+        if overdraw_m > 0:  # run a little past both ends, as a hand does
+            k = int(round(overdraw_m / step))
+            head = skin[0] + (skin[0] - skin[1]) * np.arange(k, 0, -1)[:, None]
+            tail = skin[-1] + (skin[-1] - skin[-2]) * np.arange(1, k + 1)[:, None]
+            skin = np.concatenate([head, skin, tail])
+        lift = 1.0 + hover_m / radius
+
+        def hover(p: np.ndarray, lift: float = lift) -> np.ndarray:
+            return world(p * lift)
+
+        yield from move(travel_steps, hover(skin[0]) + [0.0, 0.0, 0.02])
+        yield from move(max(4, travel_steps // 3), hover(skin[0]))
+        # the tip goes depth_m straight down through the skin point (along the upright
+        # marker), so a tip the skin pushes back up meets it where the stroke is; the arm
+        # lags its targets by ~3 steps: settle onto the start before moving on
+        yield from move(dwell_steps * 2, world(skin[0]) + down)
+        yield from move(dwell_steps, world(skin[0]) + down)
+        for p in skin[1:]:
+            a[9:12] = tip_to_ee(world(p) + down)
+            yield a.copy()
+        yield from move(dwell_steps, world(skin[-1]) + down)
+        yield from move(dwell_steps, hover(skin[-1]))
