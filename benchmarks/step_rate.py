@@ -1,13 +1,15 @@
-"""Env steps/s of HACo/UnscrewCap-v0 next to the raw physics rate of the same model.
+"""Env steps/s of a HACo task next to the raw physics rate of the same model.
 
-For each phase (random actions near the start pose; the scripted press-turn-lift
-primitives of `haco_bench.expert` at their default, gentle settings, fingertips in
-contact) the env is stepped and the MuJoCo state
+For each phase (random actions near the start pose; a scripted episode with contact:
+for UnscrewCap the press-turn-lift primitives of `haco_bench.expert` at their default,
+gentle settings, for the other tasks the task's own force-blind plan) the env is stepped
+and the MuJoCo state
 at each control step is recorded; the raw reference replays `mj_step` × substeps from
 the same states with the same controls on the same compiled model, so the ratio
 isolates what the env adds (IK, sensing, task checks, rendering).
 
-    python benchmarks/step_rate.py [--steps 300] [--repeats 3] [--no-workers]
+    python benchmarks/step_rate.py [--task unscrew_cap|draw_balloon|all] [--steps 300]
+        [--repeats 3] [--no-workers]
 """
 
 from __future__ import annotations
@@ -26,22 +28,29 @@ import numpy as np  # noqa: E402
 
 from haco_bench.envs.base import HACoEnv  # noqa: E402
 from haco_bench.expert import cap_press_turn, cap_scissor_lift, hold_action  # noqa: E402
+from haco_bench.tasks.base import TASKS  # noqa: E402
 
 STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 def scripted_actions(env: HACoEnv) -> Iterator[np.ndarray]:
-    """A scripted UnscrewCap episode: the right fingertips press and turn the cap in
-    regrasp cycles, then a scissor grasp lifts it (live: each action reads the state the
-    previous one produced)."""
+    """A scripted episode (live: each action reads the state the previous one produced).
+    UnscrewCap: the right fingertips press and turn the cap in regrasp cycles, then a
+    scissor grasp lifts it. Other tasks: their force-blind plan, then holding still."""
+    if env.task.name != "unscrew_cap":
+        yield from env.task.plan(env)
+        while True:
+            yield hold_action(env)
     yield from cap_press_turn(env)
     if env.task.threaded(env.data):
         return
     yield from cap_scissor_lift(env)
 
 
-def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> dict:
-    env = HACoEnv(task="unscrew_cap", cameras=cameras)
+def measure(
+    cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0, task: str = "unscrew_cap"
+) -> dict:
+    env = HACoEnv(task=task, cameras=cameras)
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     if phase == "random":
@@ -84,10 +93,12 @@ def measure(cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0) -> 
     }
 
 
-def measure_median(cameras: tuple[str, ...], phase: str, steps: int, repeats: int) -> dict:
+def measure_median(
+    cameras: tuple[str, ...], phase: str, steps: int, repeats: int, task: str = "unscrew_cap"
+) -> dict:
     """Median over `repeats` runs (different seeds) of each figure: the env and raw runs
     alternate, so a busy machine slows both."""
-    runs = [measure(cameras, phase, steps, seed) for seed in range(repeats)]
+    runs = [measure(cameras, phase, steps, seed, task) for seed in range(repeats)]
     return {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
 
 
@@ -100,25 +111,28 @@ def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    p.add_argument("--task", default="unscrew_cap", help="task name, or all")
     p.add_argument("--steps", type=int, default=300, help="control steps per run")
     p.add_argument("--repeats", type=int, default=3, help="runs per row (median reported)")
     p.add_argument("--no-workers", action="store_true", help="skip the 1-vs-2 process check")
     args = p.parse_args()
-    print(
-        f"HACo/UnscrewCap-v0 step rate, {args.steps} control steps per run, median of "
-        f"{args.repeats} runs, {os.cpu_count()} CPUs, mujoco {mujoco.__version__}"
-    )
-    print(
-        f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}"
-    )
-    for phase in ("random", "scripted"):
-        for cams in ((), ("ego", "left_wrist", "right_wrist")):
-            r = measure_median(cams, phase, args.steps, args.repeats)
-            name = "none" if not cams else "3 x 128^2"
-            print(
-                f"{phase:8s} {name:22s} {r['env_steps_per_s']:9.1f} {r['raw_steps_per_s']:9.1f} "
-                f"{r['ratio']:6.2f} {r['mean_contacts']:8.1f}"
-            )
+    tasks = list(TASKS) if args.task == "all" else [args.task]
+    for task in tasks:
+        print(
+            f"{task} step rate, {args.steps} control steps per run, median of "
+            f"{args.repeats} runs, {os.cpu_count()} CPUs, mujoco {mujoco.__version__}"
+        )
+        print(
+            f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}"
+        )
+        for phase in ("random", "scripted"):
+            for cams in ((), ("ego", "left_wrist", "right_wrist")):
+                r = measure_median(cams, phase, args.steps, args.repeats, task)
+                name = "none" if not cams else "3 x 128^2"
+                print(
+                    f"{phase:8s} {name:22s} {r['env_steps_per_s']:9.1f} "
+                    f"{r['raw_steps_per_s']:9.1f} {r['ratio']:6.2f} {r['mean_contacts']:8.1f}"
+                )
     if not args.no_workers:
         t0 = time.perf_counter()
         _worker(((), args.steps, 0))

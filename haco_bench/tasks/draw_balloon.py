@@ -273,6 +273,7 @@ class DrawBalloon(Task):
         self._grasp_rel: tuple[np.ndarray, np.ndarray] | None = None  # pen in palm frame
         self._template_pts: np.ndarray | None = None
         self._covered = 0.0
+        self._contact_cache = None
 
     # ---------------------------------------------------------------------------- reset
     def reset(self, model, pristine, data, rng) -> None:
@@ -316,6 +317,13 @@ class DrawBalloon(Task):
 
     # ------------------------------------------------------------------------- contacts
     def _contacts(self, model, data):
+        """`_scan_contacts` once per physics state (after_step and evaluate share it)."""
+        key = (data.time, data.ncon)
+        if self._contact_cache is None or self._contact_cache[0] != key:
+            self._contact_cache = (key, self._scan_contacts(model, data))
+        return self._contact_cache[1]
+
+    def _scan_contacts(self, model, data):
         """(tip normal force on the skin, tip indentation, hands' total normal force on
         the skin, deepest indentation of the skin, tip contact point world or None, the
         right hand touches the marker)."""
