@@ -23,7 +23,8 @@ task set, written by `haco-bench evaluate`, schema `haco-bench/eval-result` v1);
 edit by hand. `k/N`: successful episodes of N on the task's fixed evaluation seeds
 (disjoint from the collection seeds). `n/r`: not run. `‡`: the task's spec changed after
 the run. Progress is the task's own 0–1 measure at the end of the episode (UnscrewCap:
-0.8 × turns / 1.5 + 0.2 × lift once free). Forces are fingertip forces over
+0.8 × turns / 1.5 + 0.2 × lift once free; DrawBalloon: 0.1 while the marker is held +
+0.9 × template coverage / 0.8). Forces are fingertip forces over
 contact-active pad readings (> 0.05 N);
 excess is the per-episode integral of force above the task's safe force.
 """
