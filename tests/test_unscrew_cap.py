@@ -11,6 +11,7 @@ import pytest
 
 from haco_bench.envs.base import HACoEnv
 from haco_bench.expert import bottle_wrap, cap_press_turn, cap_scissor_lift, hold_action
+from tests.stepping import run
 
 
 @pytest.fixture
@@ -19,17 +20,6 @@ def env():
     e.reset(seed=0)
     yield e
     e.close()
-
-
-def run(env, action, steps, on_step=None):
-    info = {}
-    for _ in range(steps):
-        if on_step:
-            on_step()
-        _, _, terminated, _, info = env.step(action)
-        if terminated:
-            break
-    return info
 
 
 def pull_cap(env, force_n=0.0, torque_nm=0.0):

@@ -16,16 +16,14 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from haco_bench.control import mat_to_rot6d
-from haco_bench.expert.motions import BRACE_POINT, BRACE_ROT, hold_action, scissor_hand_q
-from haco_bench.sim.robot import EE_POS
+from haco_bench.expert.motions import fingertip_brace, hold_action
 
 
 def balloon_brace(
     env, *, polar_deg: float = 40.0, depth_m: float = 0.01, steps: int = 30
 ) -> Iterator[np.ndarray]:
-    """Actions that bring the left index and middle fingertips (palm down, fingers toward
-    -y, as `bottle_brace`) onto the balloon's skin ``polar_deg`` from its top on the +y
+    """Actions that bring the left index and middle fingertips (`fingertip_brace`) onto
+    the balloon's skin ``polar_deg`` from its top on the +y
     side and press ``depth_m`` straight down through it, holding the balloon on its stand
     (a force-blind pose). The right hand keeps squeezing the marker."""
     base = env.unwrapped
@@ -35,20 +33,9 @@ def balloon_brace(
     radius = float(base.model.geom_size[task.skin, 0])
     phi = np.radians(polar_deg)
     skin = d.xpos[task.balloon] + radius * np.array([0.0, np.sin(phi), np.cos(phi)])
-    touch = skin + [0.0, 0.0, -depth_m] + BRACE_ROT @ (np.asarray(EE_POS) - BRACE_POINT)
-    approach = touch + [0.0, 0.03, 0.05]
-    q = scissor_hand_q(0.0)  # index and middle straight and together: the pads face down
-    p0, q0 = a[0:3].copy(), a[18:40].copy()
-    a[3:9] = mat_to_rot6d(BRACE_ROT)
-    two_thirds = 2 * steps // 3
-    for i in range(1, two_thirds + 1):
-        a[0:3] = p0 + (approach - p0) * i / two_thirds
-        a[18:40] = q0 + (q - q0) * i / two_thirds
-        yield a.copy()
-    rest = steps - two_thirds
-    for i in range(1, rest + 1):
-        a[0:3] = approach + (touch - approach) * i / rest
-        yield a.copy()
+    yield from fingertip_brace(
+        env, skin, depth_m=depth_m, steps=steps, approach_offset=(0.0, 0.03, 0.05), action=a
+    )
 
 
 def _resample(points: np.ndarray, step_m: float) -> np.ndarray:

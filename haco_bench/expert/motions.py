@@ -152,19 +152,22 @@ BRACE_ROT = np.column_stack([(0, 0, -1), (1, 0, 0), (0, -1, 0)]).astype(float)
 BRACE_POINT = np.array([0.008, -0.02, 0.188])  # under the left index/middle pads
 
 
-def bottle_brace(
-    env, *, depth_m: float = 0.012, radius_m: float = 0.027, steps: int = 30
-) -> Iterator[np.ndarray]:
-    """Actions that bring the left fingertips down on the bottle's wall-top ring
-    `radius_m` from the axis on the +y side and press `depth_m` into it (a force-blind
-    pose: it goes through the wall). The right hand holds its pose."""
-    base = env.unwrapped
-    task, d = base.task, base.data
-    a = hold_action(env)
-    top_ring = d.xpos[task.bottle] + [0.0, radius_m, task.spec.bottle.half_height_m]
-    touch = top_ring + [0.0, 0.0, -depth_m] + BRACE_ROT @ (np.asarray(EE_POS) - BRACE_POINT)
-    approach = touch + [0.0, 0.04, 0.04]
-    q = scissor_hand_q(0.0)  # index and middle straight and together: the pads face down
+def fingertip_brace(
+    env, surface_point: np.ndarray, *, depth_m: float, steps: int = 30,
+    approach_offset=(0.0, 0.04, 0.04), action: np.ndarray | None = None,
+) -> Iterator[np.ndarray]:  # fmt: skip
+    """Actions that bring the left index and middle fingertips (palm down, fingers toward
+    -y, straight and together: the pads face down) onto `surface_point` and press
+    `depth_m` straight down through it (a force-blind pose), coming in from
+    `approach_offset` above it. `action`: the commands to start from for everything else
+    (default `hold_action`)."""
+    a = hold_action(env) if action is None else np.array(action, dtype=np.float64)
+    touch = (
+        np.asarray(surface_point) + [0.0, 0.0, -depth_m]
+        + BRACE_ROT @ (np.asarray(EE_POS) - BRACE_POINT)
+    )  # fmt: skip
+    approach = touch + np.asarray(approach_offset)
+    q = scissor_hand_q(0.0)
     p0, q0 = a[0:3].copy(), a[18:40].copy()
     a[3:9] = mat_to_rot6d(BRACE_ROT)
     two_thirds = 2 * steps // 3
@@ -176,6 +179,17 @@ def bottle_brace(
     for i in range(1, rest + 1):
         a[0:3] = approach + (touch - approach) * i / rest
         yield a.copy()
+
+
+def bottle_brace(
+    env, *, depth_m: float = 0.012, radius_m: float = 0.027, steps: int = 30
+) -> Iterator[np.ndarray]:
+    """Actions that bring the left fingertips down on the bottle's wall-top ring
+    `radius_m` from the axis on the +y side and press `depth_m` into it (a force-blind
+    pose: it goes through the wall). The right hand holds its pose."""
+    task, d = env.unwrapped.task, env.unwrapped.data
+    top_ring = d.xpos[task.bottle] + [0.0, radius_m, task.spec.bottle.half_height_m]
+    yield from fingertip_brace(env, top_ring, depth_m=depth_m, steps=steps)
 
 
 def with_left(actions: Iterator[np.ndarray], left: np.ndarray) -> Iterator[np.ndarray]:
