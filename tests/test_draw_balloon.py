@@ -60,6 +60,22 @@ def test_coverage_on_known_shapes(env):
     assert coverage(eyes, near, line) == 1.0
 
 
+def test_pen_touch_constants_match_the_geometry(env):
+    """PEN_TOUCH is where each digit first touches the barrel placed at PEN_AXIS."""
+    from haco_bench.expert.motions import wrap_hand_q
+    from haco_bench.sim.grasp import touch_closures
+    from haco_bench.tasks.draw_balloon import PEN_AXIS, PEN_TOUCH
+
+    t, m, d = env.task, env.model, env.data
+    env.reset(seed=0)
+    rot = d.xmat[t.right_palm].reshape(3, 3)
+    quat = np.zeros(4)  # the barrel's axis along the palm's y (as reset places it)
+    mujoco.mju_mat2Quat(quat, (rot @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])).ravel())
+    d.qpos[t.pen_q : t.pen_q + 7] = np.r_[d.xpos[t.right_palm] + rot @ PEN_AXIS, quat]
+    c = touch_closures(m, d, "right", m.geom("pen_barrel").id, wrap_hand_q)
+    np.testing.assert_allclose(c, PEN_TOUCH, atol=2e-3)
+
+
 # -------------------------------------------------------------------------- skin
 def press_tip(env, force_n: float, steps: int = 30, slide_after: int | None = None) -> dict:
     """Stand the marker on the balloon's top and push it straight down with force_n (an

@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.grasp import DIGIT_JOINTS
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
@@ -58,7 +59,7 @@ def grip_q(closure: np.ndarray) -> np.ndarray:
     from haco_bench.expert.motions import wrap_hand_q
 
     q = np.zeros(C.N_HAND)
-    for c, joints in zip(closure, _DIGIT_JOINTS, strict=True):
+    for c, joints in zip(closure, DIGIT_JOINTS, strict=True):
         q[list(joints)] = wrap_hand_q(float(c))[list(joints)]
     return q
 
