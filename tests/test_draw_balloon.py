@@ -64,13 +64,13 @@ def test_pen_touch_constants_match_the_geometry(env):
     """PEN_TOUCH is where each digit first touches the barrel placed at PEN_AXIS."""
     from haco_bench.expert.motions import wrap_hand_q
     from haco_bench.sim.grasp import touch_closures
-    from haco_bench.tasks.draw_balloon import PEN_AXIS, PEN_TOUCH
+    from haco_bench.tasks.draw_balloon import PEN_AXIS, PEN_IN_PALM, PEN_TOUCH
 
     t, m, d = env.task, env.model, env.data
     env.reset(seed=0)
     rot = d.xmat[t.right_palm].reshape(3, 3)
     quat = np.zeros(4)  # the barrel's axis along the palm's y (as reset places it)
-    mujoco.mju_mat2Quat(quat, (rot @ np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])).ravel())
+    mujoco.mju_mat2Quat(quat, (rot @ PEN_IN_PALM).ravel())
     d.qpos[t.pen_q : t.pen_q + 7] = np.r_[d.xpos[t.right_palm] + rot @ PEN_AXIS, quat]
     c = touch_closures(m, d, "right", m.geom("pen_barrel").id, wrap_hand_q)
     np.testing.assert_allclose(c, PEN_TOUCH, atol=2e-3)
@@ -214,11 +214,11 @@ def test_reset_randomises_and_clears_ink(env):
     press_tip(env, 0.5, steps=10)
     assert t.ink
     r0 = env.model.geom_size[t.skin, 0]
-    stand0 = t.stand_pos.copy()
+    stand0 = env.model.body_pos[t.stand].copy()
     env.reset(seed=1)
     assert not t.ink and t._covered == 0.0
     assert env.model.geom_size[t.skin, 0] != r0
-    assert not np.allclose(t.stand_pos, stand0)
+    assert not np.allclose(env.model.body_pos[t.stand], stand0)
     # the balloon rests on its stand, the marker is held
     info = run(env, gripping(env), 5)
     assert info["failure"] is None and info["task/pen_grasped"] == 1.0
@@ -232,7 +232,6 @@ def test_ink_is_drawn_into_the_camera_images():
     before = env._render_views()["ego"].astype(int)
     radius = env.model.geom_size[t.skin, 0]
     t.ink = [radius * np.array([np.sin(a), 0.0, np.cos(a)]) for a in np.linspace(-0.5, 0.5, 40)]
-    t._ink_arr = np.asarray(t.ink)
     after = env._render_views()["ego"].astype(int)
     assert np.abs(after - before).sum() > 0
     env.close()

@@ -1,4 +1,4 @@
-"""Scripted, force-blind motions of DrawBalloon: cup the balloon, draw strokes on it.
+"""Scripted, force-blind motions of DrawBalloon: brace the balloon, draw strokes on it.
 
 `balloon_brace` presses the left index and middle fingertips down on the balloon's
 upper +y side, holding it on its stand (a pose that goes through the skin). `draw_strokes`
@@ -23,9 +23,9 @@ def balloon_brace(
     env, *, polar_deg: float = 40.0, depth_m: float = 0.01, steps: int = 30
 ) -> Iterator[np.ndarray]:
     """Actions that bring the left index and middle fingertips (`fingertip_brace`) onto
-    the balloon's skin ``polar_deg`` from its top on the +y
-    side and press ``depth_m`` straight down through it, holding the balloon on its stand
-    (a force-blind pose). The right hand keeps squeezing the marker."""
+    the balloon's skin ``polar_deg`` from its top on the +y side and press ``depth_m``
+    straight down through it, holding the balloon on its stand (a force-blind pose). The
+    right hand keeps squeezing the marker."""
     base = env.unwrapped
     task, d = base.task, base.data
     a = hold_action(env)
@@ -87,20 +87,16 @@ def draw_strokes(
     down = np.array([0.0, 0.0, -depth_m])
     for uv in strokes_uv:
         radius = float(base.model.geom_size[task.skin, 0])
-        # the stroke on the skin, balloon frame, and the first/last normals
+        # the stroke on the skin, balloon frame
         skin = _resample(plane_to_sphere(uv, radius), step)
         if overdraw_m > 0:  # run a little past both ends, as a hand does
             k = int(round(overdraw_m / step))
             head = skin[0] + (skin[0] - skin[1]) * np.arange(k, 0, -1)[:, None]
             tail = skin[-1] + (skin[-1] - skin[-2]) * np.arange(1, k + 1)[:, None]
             skin = np.concatenate([head, skin, tail])
-        lift = 1.0 + hover_m / radius
-
-        def hover(p: np.ndarray, lift: float = lift) -> np.ndarray:
-            return world(p * lift)
-
-        yield from move(travel_steps, hover(skin[0]) + [0.0, 0.0, 0.02])
-        yield from move(max(4, travel_steps // 3), hover(skin[0]))
+        lift = 1.0 + hover_m / radius  # scales a skin point to hover_m above it
+        yield from move(travel_steps, world(skin[0] * lift) + [0.0, 0.0, 0.02])
+        yield from move(max(4, travel_steps // 3), world(skin[0] * lift))
         # the tip goes depth_m straight down through the skin point (along the upright
         # marker), so a tip the skin pushes back up meets it where the stroke is; the arm
         # lags its targets by ~3 steps: settle onto the start before moving on
@@ -110,4 +106,4 @@ def draw_strokes(
             a[9:12] = tip_to_ee(world(p) + down)
             yield a.copy()
         yield from move(dwell_steps, world(skin[-1]) + down)
-        yield from move(dwell_steps, hover(skin[-1]))
+        yield from move(dwell_steps, world(skin[-1] * lift))

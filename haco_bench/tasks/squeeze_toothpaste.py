@@ -30,6 +30,11 @@ from haco_bench.tasks.spec import TaskSpec
 _PARK = np.array([0.0, 1.5, -0.5])  # where unreleased paste waits (below the floor, apart)
 
 
+def _park_pos(i: int) -> np.ndarray:
+    """Parking spot of paste particle i: 2 cm apart along x from _PARK."""
+    return _PARK + [0.02 * i, 0.0, 0.0]
+
+
 @dataclasses.dataclass(frozen=True, kw_only=True)
 class Tube:
     radius_m: float
@@ -131,7 +136,7 @@ class ToothpastePhysics:
                        pos=(head_x, 0, b.handle_radius_m * 0.6 + hh[2]), mass=b.mass_kg * 0.1,
                        friction=(1.5, 0.005, 0.0001), rgba=(0.95, 0.95, 0.95, 1), **obj)  # fmt: skip
         for i in range(p.particles):
-            blob = spec.worldbody.add_body(name=f"paste{i}", pos=_PARK + [0.02 * i, 0, 0])
+            blob = spec.worldbody.add_body(name=f"paste{i}", pos=_park_pos(i))
             blob.add_freejoint(name=f"paste{i}_free")
             blob.gravcomp = 1.0  # parked: floating, collisions off, until released
             blob.add_geom(
@@ -155,8 +160,6 @@ class ToothpastePhysics:
         self.wall_dof = np.array([
             [model.joint(f"tube_wall{k}{s}").dofadr[0] for s in "ab"] for k in range(t.sections)
         ])  # fmt: skip
-        self.wall_geoms = np.array([model.geom(f"tube_wall_geom{k}{s}").id
-                                    for k in range(t.sections) for s in "ab"])  # fmt: skip
         n = self.spec.paste.particles
         self.paste_body = np.array([model.body(f"paste{i}").id for i in range(n)])
         self.paste_geom = np.array([model.geom(f"paste{i}_geom").id for i in range(n)])
@@ -173,7 +176,7 @@ class ToothpastePhysics:
         for i, (b, g, q, v) in enumerate(
             zip(self.paste_body, self.paste_geom, self.paste_q, self.paste_v, strict=True)
         ):
-            data.qpos[q : q + 7] = np.r_[_PARK + [0.02 * i, 0, 0], 1.0, 0, 0, 0]
+            data.qpos[q : q + 7] = np.r_[_park_pos(i), 1.0, 0, 0, 0]
             data.qvel[v : v + 6] = 0.0
             model.body_gravcomp[b] = 1.0
             # the body-level masks too: the broadphase filters on them first
@@ -203,28 +206,25 @@ class ToothpastePhysics:
         squeeze comes out as a string of paste, not a burst of overlapping spheres;
         returns how many were released now (0 or 1)."""
         self.lost_max = max(self.lost_max, self.lost_volume_m3(data))
-        vol = particle_volume(self.spec.paste.particle_radius_m)
-        n_new = 0
-        rot = data.xmat[self.tube].reshape(3, 3)
-        out = -rot[:, 2]  # the nozzle points along the tube's -z
-        if self.released < len(self.paste_body) and self.lost_max >= (self.released + 1) * vol:
-            i = self.released
-            b, g, q, v = self.paste_body[i], self.paste_geom[i], self.paste_q[i], self.paste_v[i]
-            r = self.spec.paste.particle_radius_m
-            pos = data.site_xpos[self.nozzle_site] + out * (r + 0.0005)
-            data.qpos[q : q + 7] = np.r_[pos, 1.0, 0, 0, 0]
-            data.qvel[v : v + 3] = data.qvel[self.tube_v : self.tube_v + 3] + 0.05 * out
-            data.qvel[v + 3 : v + 6] = 0.0
-            model.body_gravcomp[b] = 0.0
-            model.geom_contype[g] = model.body_contype[b] = C.CONTYPE["object"]
-            model.geom_conaffinity[g] = model.body_conaffinity[b] = C.CONAFFINITY["object"]
-            self.released += 1
-            n_new += 1
-        return n_new
+        i = self.released
+        r = self.spec.paste.particle_radius_m
+        if i >= len(self.paste_body) or self.lost_max < (i + 1) * particle_volume(r):
+            return 0
+        b, g, q, v = self.paste_body[i], self.paste_geom[i], self.paste_q[i], self.paste_v[i]
+        out = -data.xmat[self.tube].reshape(3, 3)[:, 2]  # the nozzle points along the tube's -z
+        pos = data.site_xpos[self.nozzle_site] + out * (r + 0.0005)
+        data.qpos[q : q + 7] = np.r_[pos, 1.0, 0, 0, 0]
+        data.qvel[v : v + 3] = data.qvel[self.tube_v : self.tube_v + 3] + 0.05 * out
+        data.qvel[v + 3 : v + 6] = 0.0
+        model.body_gravcomp[b] = 0.0
+        model.geom_contype[g] = model.body_contype[b] = C.CONTYPE["object"]
+        model.geom_conaffinity[g] = model.body_conaffinity[b] = C.CONAFFINITY["object"]
+        self.released += 1
+        return 1
 
     def on_bristles(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """(released,) bool: each released particle rests on the bristle block (its centre
-        above the block's top face, inside its footprint, within two radii of it)."""
+        inside the block's footprint, from one radius below its top face to three above)."""
         if self.released == 0:
             return np.zeros(0, bool)
         g = self.bristles
