@@ -60,20 +60,22 @@ def test_coverage_on_known_shapes(env):
     assert coverage(eyes, near, line) == 1.0
 
 
-def test_pen_touch_constants_match_the_geometry(env):
-    """PEN_TOUCH is where each digit first touches the barrel placed at PEN_AXIS."""
+def test_barrel_touch_constants_match_the_geometry(env):
+    """BARREL_TOUCH is where each digit first touches the marker's barrel placed at
+    BARREL_AXIS (the marker is the barrel grip's barrel)."""
     from haco_bench.expert.motions import wrap_hand_q
-    from haco_bench.sim.grasp import touch_closures
-    from haco_bench.tasks.draw_balloon import PEN_AXIS, PEN_IN_PALM, PEN_TOUCH
+    from haco_bench.sim.grasp import BARREL_AXIS, BARREL_RADIUS, BARREL_TOUCH, touch_closures
+    from haco_bench.tasks.draw_balloon import PEN_IN_PALM
 
     t, m, d = env.task, env.model, env.data
     env.reset(seed=0)
     rot = d.xmat[t.right_palm].reshape(3, 3)
     quat = np.zeros(4)  # the barrel's axis along the palm's y (as reset places it)
     mujoco.mju_mat2Quat(quat, (rot @ PEN_IN_PALM).ravel())
-    d.qpos[t.pen_q : t.pen_q + 7] = np.r_[d.xpos[t.right_palm] + rot @ PEN_AXIS, quat]
+    d.qpos[t.pen_q : t.pen_q + 7] = np.r_[d.xpos[t.right_palm] + rot @ BARREL_AXIS, quat]
+    assert m.geom_size[m.geom("pen_barrel").id, 0] == pytest.approx(BARREL_RADIUS)
     c = touch_closures(m, d, "right", m.geom("pen_barrel").id, wrap_hand_q)
-    np.testing.assert_allclose(c, PEN_TOUCH, atol=2e-3)
+    np.testing.assert_allclose(c, BARREL_TOUCH, atol=2e-3)
 
 
 # -------------------------------------------------------------------------- skin

@@ -1,6 +1,6 @@
-"""SqueezeToothpaste groundwork (the task is not registered yet): the stadium volume
-measure on known shapes, a squeezed wall that stays creased, paste emitted as the lost
-volume and landing on the bristles."""
+"""SqueezeToothpaste's tube and paste on their own (no robot): the stadium volume measure on
+known shapes, a squeezed wall that stays creased, paste emitted as the lost volume and
+landing on the bristles."""
 
 from __future__ import annotations
 
@@ -32,13 +32,13 @@ def test_stadium_area_on_known_shapes():
 
 @pytest.fixture
 def scene():
-    """The tube held upright 2.5 cm over the brush's bristles (the brush on the table)."""
+    """The tube held upright, its nozzle 2.5 cm over the bristles of the brush on the table."""
     spec = load_spec(SqueezeToothpasteSpec, "squeeze_toothpaste")
     ph = ToothpastePhysics(spec)
     ms = new_spec(with_hands=False)
     head_x = spec.brush.handle_half_length_m + spec.brush.head_half_size_m[0]
     ph.build(
-        ms, tube_pos=(0.15, 0.05, TABLE_Z + 0.10),
+        ms, tube_pos=(0.15, 0.05, TABLE_Z + 0.125),
         brush_pos=(0.15 - head_x, 0.05, TABLE_Z + spec.brush.handle_radius_m),
     )  # fmt: skip
     m = ms.compile()
@@ -62,40 +62,49 @@ def scene():
     return spec, ph, m, d, step
 
 
+def yield_force(spec) -> float:
+    """The plate force past which a wall creases: stiffness x yield deflection."""
+    return spec.tube.wall_stiffness_n_per_m * spec.tube.wall_yield_m
+
+
 def test_volume_loss_matches_the_deformed_plates(scene):
     spec, ph, m, d, step = scene
     t = spec.tube
     assert ph.lost_volume_m3(d) == pytest.approx(0.0, abs=1e-9)
-    step(0.3, 2, 40)  # elastic: 0.3 N on 300 N/m plates is 1 mm each
+    f = 0.6 * yield_force(spec)  # elastic: each plate deflects f / k
+    step(f, 2, 120)  # the paste's damping: about 6 time constants
     a = ph.section_half_gaps(d)
-    np.testing.assert_allclose(a[:2], t.radius_m - 0.001, atol=2e-4)
-    np.testing.assert_allclose(a[2:], t.radius_m, atol=1e-6)
+    np.testing.assert_allclose(a[:2], t.radius_m - f / t.wall_stiffness_n_per_m, atol=2e-5)
+    np.testing.assert_allclose(a[2:], t.radius_m, atol=5e-6)
     want = 2 * (np.pi * t.radius_m**2 - stadium_area(t.radius_m, a[0])) * t.section_length_m
     assert ph.lost_volume_m3(d) == pytest.approx(want, rel=0.05)
 
 
 def test_squeezed_wall_stays_creased(scene):
     spec, ph, m, d, step = scene
-    step(0.3, 2, 40)
-    step(0.0, 2, 40)  # below the yield it springs back
-    assert ph.lost_volume_m3(d) < 1e-8
-    step(0.8, 2, 20)  # past the yield force (300 N/m x 2 mm = 0.6 N) the wall gives way
-    squeezed = ph.lost_volume_m3(d)
-    step(0.0, 2, 40)
-    kept = ph.lost_volume_m3(d)
-    # the elastic 2 mm per plate springs back, the rest stays: a creased tube
-    assert kept > 0.3 * squeezed > 0.0
+    fy = yield_force(spec)
+    step(0.6 * fy, 2, 120)
+    step(0.0, 2, 120)  # below the yield it springs back
+    assert ph.lost_volume_m3(d) < 1e-9
+    r = spec.tube.radius_m
+    step(2.0 * fy, 2, 40)  # past the yield force the wall gives way
+    squeezed = r - ph.section_half_gaps(d)[:2]
+    step(0.0, 2, 120)
+    kept = r - ph.section_half_gaps(d)[:2]
+    # the elastic part springs back, the rest stays: a creased tube, still short of paste
+    assert np.all(kept > 0.3 * squeezed) and np.all(squeezed > spec.tube.wall_yield_m)
+    assert ph.lost_volume_m3(d) > 0.0
     plastic = d.plastic[m.jnt_plasticadr[m.dof_jntid[ph.wall_dof[:2].ravel()]]]
-    assert np.all(plastic > 0.001)
+    assert np.all(plastic > spec.tube.wall_yield_m / 2)
 
 
 def test_paste_emitted_is_the_lost_volume_and_lands_on_the_bristles(scene):
     spec, ph, m, d, step = scene
     vol = particle_volume(spec.paste.particle_radius_m)
-    step(0.3, 3, 60)
+    step(1.5 * yield_force(spec), 1, 60)
     assert ph.released == int(ph.lost_max / vol)  # one particle per control step at most
     assert ph.emitted_volume_m3() <= ph.lost_max < ph.emitted_volume_m3() + vol
-    step(0.0, 3, 40)  # let it fall
+    step(0.0, 1, 40)  # let it fall
     on = ph.on_bristles(m, d)
     assert ph.released >= 2 and on.all()
     # parked paste never touches anything

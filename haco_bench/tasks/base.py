@@ -19,6 +19,7 @@ from haco_bench.tasks.spec import TaskSpec, load_spec
 TASKS = {
     "unscrew_cap": "haco_bench.tasks.unscrew_cap:UnscrewCap",
     "draw_balloon": "haco_bench.tasks.draw_balloon:DrawBalloon",
+    "squeeze_toothpaste": "haco_bench.tasks.squeeze_toothpaste:SqueezeToothpaste",
 }
 
 

@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
-from haco_bench.sim.grasp import DIGIT_JOINTS
+from haco_bench.sim.grasp import BARREL_AXIS, BARREL_TOUCH, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
@@ -38,26 +38,10 @@ _INK_RGBA = np.array([0.05, 0.05, 0.1, 1.0], np.float32)
 # Right hand holding the marker upright, tip down: palm facing +y, fingers forward (+x),
 # thumb up.
 GRIP_ROT = np.column_stack([(0, 1, 0), (0, 0, 1), (1, 0, 0)]).astype(float)
-# Right hand round the marker's barrel: the barrel lies across the fingers' proximal
-# phalanges (axis along the palm frame's y through PEN_AXIS, palm frame, tip toward the
-# little finger), the fingers flexed onto it from one side and the thumb from the other.
-# PEN_TOUCH: per digit (thumb..pinky), the `wrap_hand_q` closure at which that digit first
-# touches the barrel placed at PEN_AXIS, from `haco_bench.sim.grasp.touch_closures` (a test
-# recomputes it). PEN_IN_PALM: the marker's frame in the palm frame (x = palm x, y = -palm
-# z, z from tip to cap = palm y).
-PEN_AXIS = np.array([0.021, -0.01, 0.07])
-PEN_TOUCH = np.array([1.72, 1.622, 1.556, 1.682, 1.263])
+# The marker's frame in the right palm frame (x = palm x, y = -palm z, z from tip to cap =
+# palm y): its barrel lies along BARREL_AXIS of `haco_bench.sim.grasp` (the power grasp
+# of a 22 mm barrel; the spec's pen radius is that barrel's).
 PEN_IN_PALM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-
-
-def grip_q(closure: np.ndarray) -> np.ndarray:
-    """(22,) right hand: each digit (thumb..pinky) at its own `wrap_hand_q` closure."""
-    from haco_bench.expert.motions import wrap_hand_q
-
-    q = np.zeros(C.N_HAND)
-    for c, joints in zip(closure, DIGIT_JOINTS, strict=True):
-        q[list(joints)] = wrap_hand_q(float(c))[list(joints)]
-    return q
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -294,8 +278,8 @@ class DrawBalloon(Task):
         mujoco.mj_kinematics(model, data)
         palm_pos = data.xpos[self.right_palm]
         palm_rot = data.xmat[self.right_palm].reshape(3, 3)
-        centre = PEN_AXIS + [0.0, u(r.pen_slide_m), 0.0]
-        data.qpos[self.hand_q_right] = grip_q(PEN_TOUCH)
+        centre = BARREL_AXIS + [0.0, u(r.pen_slide_m), 0.0]
+        data.qpos[self.hand_q_right] = barrel_grip_q(BARREL_TOUCH)
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, (palm_rot @ PEN_IN_PALM).ravel())
         data.qpos[self.pen_q : self.pen_q + 7] = np.r_[palm_pos + palm_rot @ centre, quat]
@@ -440,8 +424,8 @@ class DrawBalloon(Task):
 
     def initial_hand_q(self) -> np.ndarray:
         """Servo targets at the start: left hand open; right hand squeezing the marker
-        (`reset` puts its joints at PEN_TOUCH, where the digits touch the barrel)."""
-        return np.r_[np.zeros(C.N_HAND), grip_q(PEN_TOUCH + self.spec.plan.grip_squeeze)]
+        (`reset` puts its joints at BARREL_TOUCH, where the digits touch the barrel)."""
+        return np.r_[np.zeros(C.N_HAND), barrel_grip_q(BARREL_TOUCH + self.spec.plan.grip_squeeze)]
 
     def plan(self, env):
         """The scripted, force-blind operator plan: the left fingertips press the balloon

@@ -1,5 +1,12 @@
-"""HACo/SqueezeToothpaste-v0 (work in progress, not registered yet): the tube, its paste
-and the toothbrush.
+"""HACo/SqueezeToothpaste-v0: hold a toothbrush, squeeze a line of paste onto its bristles.
+
+The tube lies on a shelf, its nozzle out past the shelf's edge; the right hand's index
+and middle fingertips press its top wall against the shelf, so the squeeze is made by the
+fingertip pads alone (a squeeze in the closed hand loads the middle phalanges, which no
+fingertip sensor sees and the fingertip-force regulation cannot govern). The left hand
+holds the brush bristles up under the nozzle in a power grasp round its handle (the
+barrel grip of `haco_bench.sim.grasp`; placed at reset where the digits touch the handle,
+the servos close a little past that) and passes it under the paste.
 
 Physics. The tube is a free body: rigid crimped end, shoulder and nozzle, and between them
 ``sections`` wall sections, each a pair of plates on inward slide joints (DESIGN §11):
@@ -14,6 +21,13 @@ spheres, parked out of the scene with collisions off until the lost volume passe
 next one's volume, then released at the nozzle (position and velocity set at a control
 step: the one exception to "no teleport" of DESIGN §5). A sphere resting on the brush's
 bristle block counts as paste on the bristles.
+
+Judging. Success: the paste resting on the bristles is within the spec's volume band and
+none is still falling. Failures come from the physics: ``burst`` (the hand's normal force
+on one wall plate, i.e. the paste pressure times the plate's area, over the limit),
+``overflow`` (more paste out of the tube than the spec allows), ``miss`` (more than a
+share of the paste that came out fell past the bristles), ``drop`` (tube or brush falling,
+or away from the hand that held it).
 """
 
 from __future__ import annotations
@@ -24,9 +38,12 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.grasp import BARREL_AXIS, BARREL_TOUCH, barrel_grip_q, mirror
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.spec import TaskSpec
+from haco_bench.tasks.base import Task, TaskStatus
+from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
+_PLATE_HALF = 0.003  # half-thickness of a wall plate, m
 _PARK = np.array([0.0, 1.5, -0.5])  # where unreleased paste waits (below the floor, apart)
 
 
@@ -52,6 +69,8 @@ class Tube:
 class Paste:
     particles: int
     particle_radius_m: float
+    target_ml: tuple[float, float]
+    overflow_ml: float
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -63,10 +82,51 @@ class Brush:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Shelf:
+    half_size_m: tuple[float, ...]
+    x_m: float
+    y_m: float
+    tube_press_sections: tuple[int, ...]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Limits:
+    burst_force_n: float
+    miss_fraction: float
+    drop_speed_mps: float
+    drop_distance_m: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Randomization:
+    wall_stiffness_scale: tuple[float, float]
+    paste_damping_scale: tuple[float, float]
+    tube_mass_scale: tuple[float, float]
+    friction: tuple[float, float]
+    brush_slide_m: tuple[float, float]
+    tube_x_m: tuple[float, float]
+    tube_y_m: tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Plan:
+    press_depth_m: float
+    press_ramp_steps: int
+    squeeze_steps: int
+    drop_height_m: float
+    brush_grip_squeeze: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class SqueezeToothpasteSpec(TaskSpec):
     tube: Tube
     paste: Paste
     brush: Brush
+    shelf: Shelf
+    limits: Limits
+    randomization: Randomization
+    plan: Plan
+    compliance: ComplianceSpec
 
 
 def stadium_area(radius: float, half_gap: np.ndarray) -> np.ndarray:
@@ -82,7 +142,7 @@ def particle_volume(radius: float) -> float:
 
 class ToothpastePhysics:
     """The tube, the paste and the brush: building, the volume measurement, emission and
-    where the paste landed. (The task class around it, its grasps and plan: issue 7.)"""
+    where the paste landed (the task class around it: `SqueezeToothpaste`)."""
 
     def __init__(self, spec: SqueezeToothpasteSpec) -> None:
         self.spec = spec
@@ -108,17 +168,22 @@ class ToothpastePhysics:
         for k in range(t.sections):
             z = half - (k + 0.5) * t.section_length_m
             for side, sign in (("a", 1.0), ("b", -1.0)):
-                plate = tube.add_body(name=f"tube_plate{k}{side}", pos=(sign * t.radius_m, 0, z))
+                # 6 mm plates (outer face at R + 0.8 mm) that a soft fingertip cannot push
+                # through; they travel in until their inner faces meet
+                plate = tube.add_body(
+                    name=f"tube_plate{k}{side}",
+                    pos=(sign * (t.radius_m - _PLATE_HALF + 0.0008), 0, z),
+                )
                 plate.add_joint(
                     name=f"tube_wall{k}{side}", type=mujoco.mjtJoint.mjJNT_SLIDE,
-                    axis=(-sign, 0, 0), range=(0.0, t.radius_m - 0.001),
+                    axis=(-sign, 0, 0), range=(0.0, t.radius_m - 2 * _PLATE_HALF + 0.0008),
                     limited=mujoco.mjtLimited.mjLIMITED_TRUE,
                     stiffness=t.wall_stiffness_n_per_m, springyield=t.wall_yield_m,
                     damping=t.paste_damping_ns_per_m, armature=0.005,
                 )  # fmt: skip
                 plate.add_geom(
                     name=f"tube_wall_geom{k}{side}", type=box,
-                    size=(0.0008, t.radius_m, t.section_length_m / 2 * 0.98),
+                    size=(_PLATE_HALF, t.radius_m, t.section_length_m / 2 * 0.98),
                     mass=t.wall_mass_kg, rgba=white, **obj,
                 )  # fmt: skip
         # the brush: handle along its x, bristle block at +x on top (+z)
@@ -222,6 +287,17 @@ class ToothpastePhysics:
         self.released += 1
         return 1
 
+    def paste_pos(self, data: mujoco.MjData) -> np.ndarray:
+        """(released, 3) world positions of the released paste, from qpos (current even
+        right after `emit`, before the next forward pass)."""
+        q = self.paste_q[: self.released]
+        return data.qpos[q[:, None] + np.arange(3)]
+
+    def paste_speed(self, data: mujoco.MjData) -> np.ndarray:
+        """(released,) linear speeds of the released paste, m/s (free-joint qvel)."""
+        v = self.paste_v[: self.released]
+        return np.linalg.norm(data.qvel[v[:, None] + np.arange(3)], axis=1)
+
     def on_bristles(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
         """(released,) bool: each released particle rests on the bristle block (its centre
         inside the block's footprint, from one radius below its top face to three above)."""
@@ -229,8 +305,260 @@ class ToothpastePhysics:
             return np.zeros(0, bool)
         g = self.bristles
         rot = data.geom_xmat[g].reshape(3, 3)
-        rel = (data.xpos[self.paste_body[: self.released]] - data.geom_xpos[g]) @ rot
+        rel = (self.paste_pos(data) - data.geom_xpos[g]) @ rot
         h = model.geom_size[g]
         r = self.spec.paste.particle_radius_m
         inside = (np.abs(rel[:, 0]) <= h[0]) & (np.abs(rel[:, 1]) <= h[1])
         return inside & (rel[:, 2] >= h[2] - r) & (rel[:, 2] <= h[2] + 3 * r)
+
+
+# The tube lying on the shelf along y, nozzle toward +y, the plates' normal (tube x)
+# vertical: plate "a" on top (pressed), "b" underneath (on the shelf); tube y = -x.
+TUBE_ON_SHELF = np.column_stack([(0, 0, 1), (-1, 0, 0), (0, -1, 0)]).astype(float)
+# Left hand holding the brush: palm up, fingers toward -y (across the body), thumb forward
+# (+x). The brush's frame in the left palm frame: handle x (toward the head) = palm -y,
+# bristles z = palm x (up), y = -palm z. The grip holds the handle BRUSH_GRIP_OFFSET behind
+# its middle, so the head sticks out past the thumb.
+BRUSH_ROT = np.column_stack([(0, 0, 1), (-1, 0, 0), (0, -1, 0)]).astype(float)
+BRUSH_IN_PALM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+BRUSH_GRIP_OFFSET = 0.02
+
+
+class SqueezeToothpaste(Task):
+    name = "squeeze_toothpaste"
+    spec_cls = SqueezeToothpasteSpec
+    failure_reasons = ("burst", "overflow", "miss", "drop")
+    spec: SqueezeToothpasteSpec
+
+    def __init__(self, spec: SqueezeToothpasteSpec | None = None) -> None:
+        super().__init__(spec)
+        self.physics = ToothpastePhysics(self.spec)
+
+    # ------------------------------------------------------------------------- building
+    def _shelf_top(self) -> float:
+        return TABLE_Z + 2 * self.spec.shelf.half_size_m[2]
+
+    def _tube_rest(self) -> np.ndarray:
+        """Tube centre resting on the shelf, its shoulder at the shelf's +y edge."""
+        sh, t = self.spec.shelf, self.spec.tube
+        half = t.sections * t.section_length_m / 2
+        return np.array([sh.x_m, sh.y_m - half - 0.006, self._shelf_top() + t.radius_m + 0.0008])
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        sh = self.spec.shelf
+        hs = sh.half_size_m
+        shelf = spec.worldbody.add_body(name="shelf", pos=(sh.x_m, sh.y_m - hs[1], TABLE_Z + hs[2]))
+        shelf.add_geom(
+            name="shelf_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=hs,
+            rgba=(0.55, 0.45, 0.35, 1), contype=C.CONTYPE["object"],
+            conaffinity=C.CONAFFINITY["object"],
+        )  # fmt: skip
+        self.physics.build(spec, tube_pos=tuple(self._tube_rest()))
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        ph = self.physics
+        ph.bind(model)
+        self.tube, self.brush = ph.tube, ph.brush
+        self.nozzle_site = ph.nozzle_site
+        self.bristles = ph.bristles
+        self.right_palm = model.body("right_palm").id
+        self.left_palm = model.body("left_palm").id
+        n = self.spec.tube.sections
+        self.plate_geoms = np.array(
+            [[model.geom(f"tube_wall_geom{k}{s}").id for s in "ab"] for k in range(n)]
+        )
+        self.plate_index = np.full(model.ngeom, -1)
+        self.plate_index[self.plate_geoms.ravel()] = np.arange(2 * n)
+        self.robot_geom = (model.geom_contype == C.CONTYPE["left"]) | (
+            model.geom_contype == C.CONTYPE["right"]
+        )
+        self.brush_geoms = np.flatnonzero(model.geom_bodyid == self.brush)
+        self.wall_joints = model.dof_jntid[ph.wall_dof.ravel()]
+        self.hand_q = [
+            np.array([model.joint(f"{s}_{j}").qposadr[0] for j in C.HAND_JOINTS]) for s in C.SIDES
+        ]
+        self.brush_q = model.joint("brush_free").qposadr[0]
+        self.brush_v = model.joint("brush_free").dofadr[0]
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self.physics.reset_state()
+        self._tube_ref = self._tube_rest()  # where the tube was laid on the shelf
+        self._brush_ref: np.ndarray | None = None  # brush in the left palm frame, first held
+        self._plate_force = 0.0
+
+    # ---------------------------------------------------------------------------- reset
+    def reset(self, model, pristine, data, rng) -> None:
+        r, ph = self.spec.randomization, self.physics
+        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
+        walls = self.wall_joints
+        model.jnt_stiffness[walls] = pristine.jnt_stiffness[walls] * u(r.wall_stiffness_scale)
+        dofs = ph.wall_dof.ravel()
+        model.dof_damping[dofs] = pristine.dof_damping[dofs] * u(r.paste_damping_scale)
+        ms = u(r.tube_mass_scale)
+        model.body_mass[self.tube] = pristine.body_mass[self.tube] * ms
+        model.body_inertia[self.tube] = pristine.body_inertia[self.tube] * ms
+        mu = u(r.friction)
+        for g in (*self.plate_geoms.ravel(), *self.brush_geoms):
+            model.geom_friction[g, 0] = pristine.geom_friction[g, 0] * mu
+        ph.park(model, data)
+        mujoco.mj_kinematics(model, data)
+        # the tube on the shelf
+        rest = self._tube_rest() + [u(r.tube_x_m), u(r.tube_y_m), 0.0]
+        _set_free(data, ph.tube_q, rest, TUBE_ON_SHELF)
+        data.qpos[ph.wall_q.ravel()] = 0.0
+        # the brush in the left hand's barrel grip, bristles up
+        data.qpos[self.hand_q[0]] = barrel_grip_q(BARREL_TOUCH)
+        lp, lr = data.xpos[self.left_palm], data.xmat[self.left_palm].reshape(3, 3)
+        along = BRUSH_IN_PALM[:, 0] * (BRUSH_GRIP_OFFSET + u(r.brush_slide_m))
+        _set_free(data, self.brush_q, lp + lr @ (mirror(BARREL_AXIS, "left") + along),
+                  lr @ BRUSH_IN_PALM)  # fmt: skip
+        self._reset_state()
+        self._tube_ref = rest
+
+    # ------------------------------------------------------------------------- contacts
+    def _plate_forces(self, model, data) -> np.ndarray:
+        """(2 * sections,) total normal force of the robot on each wall plate, N."""
+        out = np.zeros(self.plate_geoms.size)
+        n = data.ncon
+        if n == 0:
+            return out
+        g = data.contact.geom[:n]
+        pi = self.plate_index[g]
+        hit = np.flatnonzero(((pi[:, 0] >= 0) & self.robot_geom[g[:, 1]])
+                             | ((pi[:, 1] >= 0) & self.robot_geom[g[:, 0]]))  # fmt: skip
+        f6 = np.zeros(6)
+        for cid in hit:
+            mujoco.mj_contactForce(model, data, int(cid), f6)
+            out[max(pi[cid])] += f6[0]
+        return out
+
+    def _in_palm(self, data, body: int, palm: int) -> np.ndarray:
+        rot = data.xmat[palm].reshape(3, 3)
+        return rot.T @ (data.xpos[body] - data.xpos[palm])
+
+    def after_step(self, model, data) -> None:
+        self.physics.emit(model, data)
+        self._plate_force = float(self._plate_forces(model, data).max())
+        if self._brush_ref is None:
+            self._brush_ref = self._in_palm(data, self.brush, self.left_palm)
+
+    def away(self, data) -> tuple[float, float]:
+        """(m) how far the tube has moved over the shelf from where it was laid, and the
+        brush in the left palm frame since it was first held."""
+        tube = float(np.linalg.norm(data.xpos[self.tube, :2] - self._tube_ref[:2]))
+        if self._brush_ref is None:
+            return tube, 0.0
+        rel = self._in_palm(data, self.brush, self.left_palm) - self._brush_ref
+        return tube, float(np.linalg.norm(rel))
+
+    def paste_state(self, model, data) -> tuple[int, int, int]:
+        """(resting on the bristles, fallen past them and at rest, still moving) counts of
+        the released paste: a particle is moving while its speed is over 2 cm/s, and has
+        fallen past the bristles once it is 1 cm below their top (paste caught elsewhere,
+        e.g. on the fingers, is none of these)."""
+        ph = self.physics
+        n = ph.released
+        if n == 0:
+            return 0, 0, 0
+        on = ph.on_bristles(model, data)
+        moving = ph.paste_speed(data) > 0.02
+        top = data.geom_xpos[self.bristles, 2] + model.geom_size[self.bristles, 2]
+        fallen = ~on & (ph.paste_pos(data)[:, 2] < top - 0.01)
+        return int((on & ~moving).sum()), int((fallen & ~moving).sum()), int(moving.sum())
+
+    # ------------------------------------------------------------------------- judging
+    def evaluate(self, model, data) -> TaskStatus:
+        lim, paste, ph = self.spec.limits, self.spec.paste, self.physics
+        vol = particle_volume(paste.particle_radius_m) * 1e6  # mL per particle
+        on, fallen, moving = self.paste_state(model, data)
+        out_ml = ph.released * vol
+        tube_away, brush_away = self.away(data)
+        vz = min(data.qvel[ph.tube_v + 2], data.qvel[self.brush_v + 2])
+        low = (data.xpos[self.tube, 2] < self._shelf_top()
+               or data.xpos[self.brush, 2] < TABLE_Z + 0.01)  # fmt: skip
+        failure = None
+        if self._plate_force > lim.burst_force_n:
+            failure = "burst"
+        elif out_ml > paste.overflow_ml:
+            failure = "overflow"
+        elif fallen >= 2 and fallen > lim.miss_fraction * ph.released:
+            failure = "miss"
+        elif vz < -lim.drop_speed_mps or max(tube_away, brush_away) > lim.drop_distance_m or low:
+            failure = "drop"
+        lo, hi = paste.target_ml
+        on_ml = on * vol
+        success = lo <= on_ml <= hi and moving == 0
+        held = self._brush_ref is not None
+        progress = 0.1 * float(held) + 0.9 * min(on_ml / lo, 1.0)
+        terms = {
+            "paste_on_bristles_ml": on_ml, "paste_out_ml": out_ml,
+            "paste_fallen": float(fallen), "paste_moving": float(moving),
+            "lost_volume_ml": ph.lost_volume_m3(data) * 1e6,
+            "plate_force_n": self._plate_force, "tube_moved_m": tube_away,
+            "brush_slip_m": brush_away,
+        }  # fmt: skip
+        return TaskStatus(success, failure, float(progress), terms)
+
+    # ---------------------------------------------------------------------- start pose
+    def press_point(self, data) -> np.ndarray:
+        """World point on the tube's top wall between the pressed sections' centres (under
+        the index and middle pads of the press)."""
+        t, k = self.spec.tube, self.spec.shelf.tube_press_sections
+        half = t.sections * t.section_length_m / 2
+        z = half - (np.mean(k) + 0.5) * t.section_length_m  # along the tube, its frame
+        local = np.array([t.radius_m + 0.0008, 0.0, z])
+        return data.xpos[self.tube] + data.xmat[self.tube].reshape(3, 3) @ local
+
+    def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Left: the brush held off to the side of the nozzle; right: fingers down, 4 cm
+        over the tube's pressed sections."""
+        from haco_bench.expert.motions import FINGERS_DOWN
+        from haco_bench.expert.squeezing import TUBE_PRESS_POINT
+        from haco_bench.sim.robot import EE_POS
+
+        t, k = self.spec.tube, self.spec.shelf.tube_press_sections
+        half = t.sections * t.section_length_m / 2
+        rest = self._tube_rest()
+        press = rest + [0.0, (np.mean(k) + 0.5) * t.section_length_m - half, t.radius_m + 0.0008]
+        right = press + [0.0, 0.0, 0.04] + FINGERS_DOWN @ (np.asarray(EE_POS) - TUBE_PRESS_POINT)
+        return [
+            (np.array([0.07, 0.04, TABLE_Z + 0.09]), BRUSH_ROT),
+            (right, FINGERS_DOWN),
+        ]
+
+    def initial_hand_q(self) -> np.ndarray:
+        """Servo targets at the start: left hand closing a little past where `reset` puts
+        its digits (touching the handle); right hand in the tube press pose (`tube_press_q`)."""
+        from haco_bench.expert.squeezing import tube_press_q
+
+        return np.r_[
+            barrel_grip_q(BARREL_TOUCH + self.spec.plan.brush_grip_squeeze), tube_press_q()
+        ]
+
+    def plan(self, env):
+        """The scripted, force-blind operator plan (haco_bench.expert.squeezing)."""
+        from haco_bench.expert.squeezing import squeeze_line
+
+        p = self.spec.plan
+        yield from squeeze_line(
+            env, depth_m=p.press_depth_m, ramp_steps=p.press_ramp_steps,
+            squeeze_steps=p.squeeze_steps, drop_height_m=p.drop_height_m,
+        )  # fmt: skip
+
+    def privileged_state(self, model, data) -> dict[str, np.ndarray]:
+        b = self.bristles
+        return {
+            "tube_pos": data.xpos[self.tube].copy(),
+            "nozzle_pos": data.site_xpos[self.nozzle_site].copy(),
+            "bristles_pos": data.geom_xpos[b].copy(),
+            "bristles_xmat": data.geom_xmat[b].reshape(3, 3).copy(),
+            "bristles_half_size": model.geom_size[b].copy(),
+            "paste_released": np.array(self.physics.released),
+        }
+
+
+def _set_free(data: mujoco.MjData, qadr: int, pos: np.ndarray, rot: np.ndarray) -> None:
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(rot).ravel())
+    data.qpos[qadr : qadr + 7] = np.r_[pos, quat]

@@ -1,0 +1,176 @@
+"""SqueezeToothpaste in the full scene: every failure from a physical action, success
+reachable by the scripted expert (and the force-blind one bursting the tube), reset
+randomisation, and the same seed giving the same paste, bitwise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from haco_bench.envs.base import HACoEnv
+from haco_bench.expert import hold_action
+from haco_bench.tasks.squeeze_toothpaste import particle_volume
+from tests.stepping import run
+
+
+@pytest.fixture
+def env():
+    e = HACoEnv(task="squeeze_toothpaste", cameras=())
+    e.reset(seed=0)
+    yield e
+    e.close()
+
+
+def holding(env) -> np.ndarray:
+    """Hold both arms where they are, the left hand still gripping the brush."""
+    a = hold_action(env)
+    a[18:40] = env.task.initial_hand_q()[:22]
+    return a
+
+
+def rollout(env, policy_name: str, seed: int, steps: int | None = None, on_step=None):
+    from haco_policy.api import load_policy
+
+    obs, _ = env.reset(seed=seed)
+    policy = load_policy(policy_name, env=env)
+    policy.reset()
+    info = {}
+    for _ in range(steps or env.task.spec.max_episode_steps):
+        if on_step:
+            on_step()
+        obs, _, terminated, _, info = env.step(policy.act(obs))
+        if terminated:
+            break
+    return info
+
+
+def plan_until_brush_under_nozzle(env):
+    """Run the force-blind plan (unregulated) up to the squeeze: the bristles under the
+    nozzle, the fingertips on the tube; returns the last action."""
+    from haco_bench.expert.operator import ScriptedOperator
+
+    op = ScriptedOperator(env)
+    op.reset()
+    a = None
+    for _ in range(61):  # settle, approach, touch (squeezing.squeeze_line)
+        a = op.act()
+        _, _, terminated, _, info = env.step(a)
+        assert not terminated, info
+    return a
+
+
+# ------------------------------------------------------------------------ failures
+def test_fingertips_pressed_hard_burst_the_tube(env):
+    from haco_bench.expert.squeezing import TUBE_PRESS_POINT  # noqa: F401 (the press pose)
+
+    a = plan_until_brush_under_nozzle(env)
+    a = a.copy()
+    a[11] -= 0.04  # the fingertips 4 cm down through the tube at once
+    info = run(env, a, 20)
+    assert info["failure"] == "burst"
+    assert info["task/plate_force_n"] > env.task.spec.limits.burst_force_n
+
+
+def test_walls_squeezed_far_overflow(env):
+    """Both walls of every section pushed in hard (a whole-hand squeeze) over the
+    bristles: more paste comes out than the spec allows."""
+    t, d = env.task, env.data
+    a = plan_until_brush_under_nozzle(env)
+    a = a.copy()
+    a[11] += 0.03  # fingertips off the tube
+
+    def squeeze():
+        d.qfrc_applied[:] = 0.0
+        d.qfrc_applied[t.physics.wall_dof.ravel()] = 6.0
+
+    info = run(env, a, 60, squeeze)
+    assert info["failure"] == "overflow"
+    assert info["task/paste_out_ml"] > t.spec.paste.overflow_ml
+
+
+def test_paste_squeezed_with_no_brush_under_it_misses(env):
+    """The regulated press while the left hand keeps the brush off to the side: the paste
+    falls on the table."""
+    import dataclasses
+
+    from haco_bench.expert.compliance import ComplianceLayer, ComplianceParams
+    from haco_bench.expert.operator import ScriptedOperator
+
+    t = env.task
+    left = holding(env)
+    op, layer = (
+        ScriptedOperator(env),
+        ComplianceLayer(env, ComplianceParams.from_dict(dataclasses.asdict(t.spec.compliance))),
+    )
+    op.reset()
+    layer.reset()
+    info = {}
+    for _ in range(200):
+        a = op.act()
+        a[0:9], a[18:40] = left[0:9], left[18:40]  # the brush stays where it is
+        _, _, terminated, _, info = env.step(layer.regulate(a))
+        if terminated:
+            break
+    assert info["failure"] == "miss"
+    assert info["task/paste_on_bristles_ml"] == 0.0
+
+
+def test_brush_falls_when_the_hand_opens(env):
+    a = holding(env)
+    a[18:40] = 0.0
+    info = run(env, a, 40)
+    assert info["failure"] == "drop"
+
+
+def test_tube_knocked_off_the_shelf_drops(env):
+    t, d = env.task, env.data
+
+    def shove():
+        d.xfrc_applied[t.tube, :3] = [0.0, 2.0, 0.0]  # along the tube, past the edge
+
+    info = run(env, holding(env), 60, shove)
+    assert info["failure"] == "drop"
+
+
+def test_holding_still_is_not_a_failure(env):
+    info = run(env, holding(env), 40)
+    assert info["failure"] is None and not info["success"]
+    assert info["task/paste_out_ml"] == 0.0
+    assert info["task/tube_moved_m"] < 0.002 and info["task/brush_slip_m"] < 0.005
+
+
+# ------------------------------------------------------------------------- episode
+def test_expert_squeezes_a_line_onto_the_bristles_and_nominal_bursts(env):
+    t = env.task
+    lo, hi = t.spec.paste.target_ml
+    info = rollout(env, "expert", seed=3)
+    assert info["success"], info
+    assert lo <= info["task/paste_on_bristles_ml"] <= hi
+    assert info["task/plate_force_n"] < t.spec.limits.burst_force_n
+    nominal = rollout(env, "expert-nominal", seed=3)
+    assert nominal["failure"] == "burst"
+
+
+def test_same_seed_same_paste_bitwise(env):
+    """Paste emission changes the model (collision masks, gravity compensation): a second
+    episode with the same seed on the same env must still repeat the first bitwise."""
+    runs = []
+    for _ in range(2):
+        rollout(env, "expert", seed=5, steps=110)
+        ph = env.task.physics
+        runs.append((ph.released, ph.paste_pos(env.data).tobytes(), env.data.qpos.tobytes()))
+    assert runs[0][0] >= 2
+    assert runs[0] == runs[1]
+
+
+def test_reset_randomises_and_parks_the_paste(env):
+    t, m = env.task, env.model
+    rollout(env, "expert", seed=3)
+    assert t.physics.released > 0
+    k0 = m.jnt_stiffness[t.wall_joints].copy()
+    env.reset(seed=1)
+    assert t.physics.released == 0 and t.physics.lost_max == 0.0
+    assert np.all(m.body_contype[t.physics.paste_body] == 0)
+    assert not np.allclose(m.jnt_stiffness[t.wall_joints], k0)
+    vol = particle_volume(t.spec.paste.particle_radius_m)
+    assert vol * t.spec.paste.particles * 1e6 > t.spec.paste.overflow_ml  # enough paste to overflow
