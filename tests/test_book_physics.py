@@ -1,0 +1,99 @@
+"""OpenBook groundwork (the task is not registered yet): the book's page plates lie flat on
+their hinges, each hinge reads its plate's weight, a section lifted past the spine falls
+over and stays, a pull away from the spine loads the hinge past the tear limit, and the
+interior-section rule on known angle sets."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from haco_bench.sim.scene import new_spec
+from haco_bench.tasks.open_book import BookPhysics, OpenBookSpec, interior_section
+from haco_bench.tasks.spec import load_spec
+
+
+@pytest.fixture
+def book():
+    spec = load_spec(OpenBookSpec, "open_book")
+    ph = BookPhysics(spec)
+    ms = new_spec(with_hands=False)
+    ph.build(ms)
+    m = ms.compile()
+    d = mujoco.MjData(m)
+    ph.bind(m)
+    mujoco.mj_forward(m, d)
+
+    def step(seconds: float, push=None) -> None:
+        for _ in range(round(seconds / m.opt.timestep)):
+            d.xfrc_applied[:] = 0.0
+            if push:
+                push()
+            mujoco.mj_step(m, d)
+
+    return spec, ph, m, d, step
+
+
+def test_plates_lie_flat_and_each_hinge_carries_its_weight(book):
+    spec, ph, m, d, step = book
+    step(0.5)
+    assert np.all(np.abs(ph.angles_deg(d)) < 0.5)
+    weight = m.body_mass[ph.plates] * 9.81
+    np.testing.assert_allclose(ph.hinge_loads(m, d), weight, rtol=0.1)
+    assert d.xpos[ph.book, 2] == pytest.approx(ph.base_z(), abs=2e-3)
+
+
+def test_a_section_lifted_past_the_spine_falls_over_and_stays(book):
+    spec, ph, m, d, step = book
+    lim = spec.limits
+
+    def lift():  # 0.02 N·m about the spine on the top four plates, until they pass 100°
+        for v, q in zip(ph.plate_v[-4:], ph.plate_q[-4:], strict=True):
+            d.qfrc_applied[v] = 0.02 if d.qpos[q] < np.radians(100) else 0.0
+
+    step(1.5, lift)
+    d.qfrc_applied[:] = 0.0
+    step(1.5)  # let go: gravity lays the section over the spine
+    a = ph.angles_deg(d)
+    assert np.all(a[-4:] > 170.0) and np.all(a[:-4] < 1.0), a
+    assert interior_section(a, lim.turned_deg, lim.flat_deg) == 4
+
+
+def test_pulling_a_plate_away_from_the_spine_loads_its_hinge(book):
+    spec, ph, m, d, step = book
+    b = ph.plates[4]
+
+    def pull(force_n):
+        def f():
+            d.xfrc_applied[b, :3] = [0.0, -force_n, 0.0]
+
+        return f
+
+    step(0.2, pull(0.5))
+    gentle = ph.hinge_loads(m, d)[4]
+    step(0.2, pull(5.0))
+    hard = ph.hinge_loads(m, d)[4]
+    assert gentle < spec.limits.tear_force_n < hard
+
+
+def test_interior_section_on_known_angles():
+    flat, over = 1.0, 178.0
+    n = 9
+    cases = {
+        (0,): 0,  # nothing turned
+        (5, 6, 7, 8): 4,  # the top four: an interior section
+        (7, 8): 2,
+        (8,): 0,  # the front cover alone is no section of pages
+        tuple(range(1, 9)): 0,  # all but the bottom block: too few left
+        (4, 5, 7, 8): 0,  # a gap: not one section
+    }
+    for turned, want in cases.items():
+        a = np.full(n, flat)
+        a[list(t for t in turned if t)] = over
+        if turned == (0,):
+            a[:] = flat
+        assert interior_section(a, 120.0, 30.0) == want, turned
+    half = np.full(n, flat)
+    half[5:] = 100.0  # lifted but not past the spine
+    assert interior_section(half, 120.0, 30.0) == 0
