@@ -20,6 +20,7 @@ TASKS = {
     "unscrew_cap": "haco_bench.tasks.unscrew_cap:UnscrewCap",
     "draw_balloon": "haco_bench.tasks.draw_balloon:DrawBalloon",
     "squeeze_toothpaste": "haco_bench.tasks.squeeze_toothpaste:SqueezeToothpaste",
+    "open_book": "haco_bench.tasks.open_book:OpenBook",
 }
 
 

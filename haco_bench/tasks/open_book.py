@@ -1,4 +1,5 @@
-"""HACo/OpenBook-v0 groundwork (issue 6; not registered yet): the book, its measures.
+"""HACo/OpenBook-v0: separate an interior section of a book's pages with the thumb, turn it
+across the spine, hold the book open.
 
 Physics. The book lies on a plinth (a stand whose edge the fore-edge overhangs, so a
 thumb can reach the whole edge) with its spine along x. The back cover, with the binding,
@@ -20,11 +21,15 @@ plate and back cover, from ``mj_rnePostConstraint``: the ``tear`` signal), and w
 the turned plates form an interior section (every plate above some interior block turned
 past the spine, every one below it still flat: the success condition).
 
-Left for the task (see the issue 6 note): the thumb's separating motion. A thumb pad on
-the flush fore-edge of rigid plates touches several plates at once (a 9.4 mm pad pressed
-1 mm in spans 8 mm of stack), so dragging it up slides over them; and with this hand's
-thumb the proximal phalanx (11.7 mm) reaches the edge before the pad unless the IP joint
-is flexed and the hand tilted well over.
+The thumb separates the section by friction: its pad, pressed into the fore-edge
+inside the stack and drawn up, lifts the plates it touches and every plate above them;
+carried round the spine, it turns that section over. Failures come from the physics:
+``tear`` (one plate's hinge load over the limit: a thumb pushing into the edge or
+wrenching the section loads the spine), ``crumple`` (the hands' normal force on the page
+blocks over the limit), ``drop`` (the book shoved along or lifted off its plinth).
+Success: an interior section turned past the spine (every plate above some block past
+``turned_deg``, the rest flat, at least two of each) and held open there by the left
+hand (touching the turned section), for 1 s.
 """
 
 from __future__ import annotations
@@ -36,7 +41,8 @@ import numpy as np
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.spec import TaskSpec
+from haco_bench.tasks.base import Task, TaskStatus
+from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _GAP = 0.0001  # between neighbouring plates at rest, m (no contacts until pressed)
 _OVERHANG = 0.02  # fore-edge past the plinth's edge, m
@@ -70,9 +76,30 @@ class Limits:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Randomization:
+    book_x_m: tuple[float, float]
+    book_y_m: tuple[float, float]
+    block_mass_scale: tuple[float, float]
+    friction: tuple[float, float]
+    spine_stiffness_scale: tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Plan:
+    split_height_m: float
+    press_depth_m: float
+    turn_deg: float
+    turn_speed_deg_s: float
+    hold_depth_m: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class OpenBookSpec(TaskSpec):
     book: Book
     limits: Limits
+    randomization: Randomization
+    plan: Plan
+    compliance: ComplianceSpec
 
 
 def interior_section(angles_deg: np.ndarray, turned_deg: float, flat_deg: float) -> int:
@@ -88,7 +115,7 @@ def interior_section(angles_deg: np.ndarray, turned_deg: float, flat_deg: float)
 
 
 class BookPhysics:
-    """The book and its plinth: building, angles, hinge loads (the task class: issue 6)."""
+    """The book and its plinth: building, angles, hinge loads (the task: `OpenBook`)."""
 
     def __init__(self, spec: OpenBookSpec) -> None:
         self.spec = spec
@@ -176,3 +203,154 @@ class BookPhysics:
         interaction force between plate and back cover: at rest the plate's weight)."""
         mujoco.mj_rnePostConstraint(model, data)
         return np.linalg.norm(data.cfrc_int[self.plates, 3:], axis=1)
+
+    def turned_top(
+        self, model: mujoco.MjModel, data: mujoco.MjData, y: float | None = None
+    ) -> float:
+        """Height (world z) of the turned plates' upper surface at ``y`` (default a third
+        of the width past the spine), the book's middle along x; the plinth's top if
+        nothing is turned."""
+        b = self.spec.book
+        book = data.xpos[self.book]
+        y = book[1] + b.width_m / 3 if y is None else y
+        top = self.base_z()
+        for k in np.flatnonzero(self.angles_deg(data) > 90.0):
+            g = self.plate_geoms[k]
+            rot = data.geom_xmat[g].reshape(3, 3)
+            n = rot[:, 2] if rot[2, 2] > 0 else -rot[:, 2]  # the face looking up
+            p0 = data.geom_xpos[g] + n * model.geom_size[g, 2]
+            if abs(n[2]) > 1e-6:
+                top = max(top, p0[2] - (n[1] * (y - p0[1]) + n[0] * (book[0] - p0[0])) / n[2])
+        return float(top)
+
+
+class OpenBook(Task):
+    name = "open_book"
+    spec_cls = OpenBookSpec
+    failure_reasons = ("tear", "crumple", "drop")
+    spec: OpenBookSpec
+
+    def __init__(self, spec: OpenBookSpec | None = None) -> None:
+        super().__init__(spec)
+        self.physics = BookPhysics(self.spec)
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        self.physics.build(spec)
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        ph = self.physics
+        ph.bind(model)
+        self.book = ph.book
+        self.is_page = np.zeros(model.ngeom, bool)
+        self.is_page[ph.plate_geoms[:-1]] = True  # the blocks; the front cover is board
+        self.left_geom = model.geom_contype == C.CONTYPE["left"]
+        self.robot_geom = self.left_geom | (model.geom_contype == C.CONTYPE["right"])
+        self.plate_index = np.full(model.ngeom, -1)
+        self.plate_index[ph.plate_geoms] = np.arange(len(ph.plate_geoms))
+        self._start = np.zeros(3)
+
+    def reset(self, model, pristine, data, rng) -> None:
+        r, ph = self.spec.randomization, self.physics
+        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
+        blocks = ph.plates[:-1]
+        model.body_mass[blocks] = pristine.body_mass[blocks] * u(r.block_mass_scale)
+        mu = u(r.friction)
+        g = ph.plate_geoms
+        model.geom_friction[g, 0] = pristine.geom_friction[g, 0] * mu
+        j = model.dof_jntid[ph.plate_v]
+        model.jnt_stiffness[j] = pristine.jnt_stiffness[j] * u(r.spine_stiffness_scale)
+        data.qpos[ph.book_q : ph.book_q + 2] += [u(r.book_x_m), u(r.book_y_m)]
+        mujoco.mj_kinematics(model, data)
+        self._start = data.xpos[self.book].copy()
+
+    def hand_page_force(self, model, data) -> float:
+        """Total normal force of the hands on the page blocks, N."""
+        n = data.ncon
+        if n == 0:
+            return 0.0
+        g = data.contact.geom[:n]
+        hit = np.flatnonzero((self.is_page[g[:, 0]] & self.robot_geom[g[:, 1]])
+                             | (self.is_page[g[:, 1]] & self.robot_geom[g[:, 0]]))  # fmt: skip
+        f6, total = np.zeros(6), 0.0
+        for cid in hit:
+            mujoco.mj_contactForce(model, data, int(cid), f6)
+            total += f6[0]
+        return total
+
+    def left_holds(self, data, plates: np.ndarray) -> bool:
+        """The left hand touches one of ``plates`` (indices into the plate list)."""
+        n = data.ncon
+        if n == 0 or len(plates) == 0:
+            return False
+        g = data.contact.geom[:n]
+        on = np.isin(self.plate_index[g], plates)
+        return bool(
+            np.any((on[:, 0] & self.left_geom[g[:, 1]]) | (on[:, 1] & self.left_geom[g[:, 0]]))
+        )
+
+    def evaluate(self, model, data) -> TaskStatus:
+        lim, ph = self.spec.limits, self.physics
+        ang = ph.angles_deg(data)
+        loads = ph.hinge_loads(model, data)
+        press = self.hand_page_force(model, data)
+        moved = float(np.linalg.norm(data.xpos[self.book] - self._start))
+        failure = None
+        if loads.max() > lim.tear_force_n:
+            failure = "tear"
+        elif press > lim.crumple_force_n:
+            failure = "crumple"
+        elif moved > lim.drop_distance_m:
+            failure = "drop"
+        k = interior_section(ang, lim.turned_deg, lim.flat_deg)
+        held = k > 0 and self.left_holds(data, np.arange(len(ang) - k, len(ang)))
+        # progress: how far the top plate has gone round, while at least two stay flat
+        left = int((ang < lim.flat_deg).sum())
+        progress = float(np.clip(ang[-1] / lim.turned_deg, 0.0, 1.0)) if left >= 2 else 0.0
+        terms = {
+            "section_plates": float(k), "held_open": float(held), "front_deg": float(ang[-1]),
+            "flat_plates": float(left), "max_hinge_load_n": float(loads.max()),
+            "hand_page_force_n": press, "book_moved_m": moved,
+        }  # fmt: skip
+        return TaskStatus(held, failure, progress, terms)
+
+    def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Left: fingers down over the book's far side; right: the thumb 5 cm out from
+        the fore-edge."""
+        from haco_bench.expert.motions import BRACE_ROT
+        from haco_bench.expert.paging import THUMB_ROT
+
+        b = self.spec.book
+        return [
+            (np.array([b.x_m - 0.08, b.spine_y_m + 0.2, TABLE_Z + 0.3]), BRACE_ROT),
+            (np.array([b.x_m - 0.07, b.spine_y_m - b.width_m - 0.12, TABLE_Z + 0.22]), THUMB_ROT),
+        ]
+
+    def initial_hand_q(self) -> np.ndarray:
+        from haco_bench.expert.paging import flat_hand_q, thumb_hand_q
+
+        return np.r_[flat_hand_q(), thumb_hand_q()]
+
+    def plan(self, env):
+        """The scripted, force-blind operator plan (haco_bench.expert.paging)."""
+        from haco_bench.expert.paging import hold_open, thumb_turn
+
+        p = self.spec.plan
+        yield from thumb_turn(
+            env, height_m=p.split_height_m, depth_m=p.press_depth_m, turn_deg=p.turn_deg,
+            turn_speed_deg_s=p.turn_speed_deg_s,
+        )  # fmt: skip
+        for _ in range(20):  # the section falls over
+            yield _hold(env)
+        yield from hold_open(env, depth_m=p.hold_depth_m)
+
+    def privileged_state(self, model, data) -> dict[str, np.ndarray]:
+        ph = self.physics
+        return {"book_pos": data.xpos[self.book].copy(), "plate_deg": ph.angles_deg(data)}
+
+
+def _hold(env) -> np.ndarray:
+    from haco_bench.expert.motions import hold_action
+
+    a = hold_action(env)
+    a[18:62] = env.unwrapped.task.initial_hand_q()
+    return a
