@@ -1,6 +1,7 @@
 """OpenBook's book on its own (no robot): the page plates lie flat on their hinges, each
-hinge reads its plate's weight, a section lifted past the spine falls over and stays, a pull away from the spine loads the hinge past the tear limit, and the
-interior-section rule on known angle sets."""
+hinge reads its plate's weight, a section lifted past the spine falls over and stays, a
+pull away from the spine loads the hinge past the tear limit, and the interior-section
+rule on known angle sets."""
 
 from __future__ import annotations
 
