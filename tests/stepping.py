@@ -1,4 +1,5 @@
-"""Stepping an env with one action for a while (shared by the task physics tests)."""
+"""Stepping an env with one action for a while, or with a named policy for an episode
+(shared by the task physics tests)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,23 @@ def run(env, action, steps, on_step=None):
         if on_step:
             on_step()
         _, _, terminated, _, info = env.step(action)
+        if terminated:
+            break
+    return info
+
+
+def rollout(env, policy_name: str, seed: int, steps: int | None = None):
+    """Reset `env` with `seed` and step it with policy `policy_name` (e.g. "expert") for
+    up to `steps` (default: the task's episode length) until it terminates; returns the
+    last info."""
+    from haco_policy.api import load_policy
+
+    obs, _ = env.reset(seed=seed)
+    policy = load_policy(policy_name, env=env)
+    policy.reset()
+    info = {}
+    for _ in range(steps or env.task.spec.max_episode_steps):
+        obs, _, terminated, _, info = env.step(policy.act(obs))
         if terminated:
             break
     return info

@@ -8,7 +8,7 @@ import pytest
 
 from haco_bench.envs.base import HACoEnv
 from haco_bench.expert import hold_action
-from tests.stepping import run
+from tests.stepping import rollout, run
 
 
 @pytest.fixture
@@ -23,20 +23,6 @@ def still(env) -> np.ndarray:
     a = hold_action(env)
     a[18:62] = env.task.initial_hand_q()
     return a
-
-
-def rollout(env, policy_name: str, seed: int):
-    from haco_policy.api import load_policy
-
-    obs, _ = env.reset(seed=seed)
-    policy = load_policy(policy_name, env=env)
-    policy.reset()
-    info = {}
-    for _ in range(env.task.spec.max_episode_steps):
-        obs, _, terminated, _, info = env.step(policy.act(obs))
-        if terminated:
-            break
-    return info
 
 
 def test_holding_still_is_neither_success_nor_failure(env):

@@ -10,7 +10,7 @@ import pytest
 from haco_bench.envs.base import HACoEnv
 from haco_bench.expert import hold_action
 from haco_bench.tasks.squeeze_toothpaste import particle_volume
-from tests.stepping import run
+from tests.stepping import rollout, run
 
 
 @pytest.fixture
@@ -26,22 +26,6 @@ def holding(env) -> np.ndarray:
     a = hold_action(env)
     a[18:40] = env.task.initial_hand_q()[:22]
     return a
-
-
-def rollout(env, policy_name: str, seed: int, steps: int | None = None, on_step=None):
-    from haco_policy.api import load_policy
-
-    obs, _ = env.reset(seed=seed)
-    policy = load_policy(policy_name, env=env)
-    policy.reset()
-    info = {}
-    for _ in range(steps or env.task.spec.max_episode_steps):
-        if on_step:
-            on_step()
-        obs, _, terminated, _, info = env.step(policy.act(obs))
-        if terminated:
-            break
-    return info
 
 
 def plan_until_brush_under_nozzle(env):
