@@ -107,9 +107,9 @@ def thumb_turn(
 
 def hold_open(env, *, depth_m: float, steps: int = 30) -> Iterator[np.ndarray]:
     """Actions (62,) that bring the left index and middle fingertips (palm down, fingers
-    toward -y, straight: `flat_hand_q`) onto the turned section, a third of the way out from the spine on its far
-    side, and press them ``depth_m`` down through it; steered by the pads' measured
-    surface points. The right arm and hand hold where they are."""
+    toward -y, straight: `flat_hand_q`) onto the turned section, a third of the way out
+    from the spine on its far side, and press them ``depth_m`` down through it; steered by
+    the pads' measured surface points. The right arm and hand hold where they are."""
     base = env.unwrapped
     task, d, m = base.task, base.data, base.model
     ph, b = task.physics, task.spec.book
