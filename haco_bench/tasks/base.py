@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.errors import UnknownTask
+from haco_bench.sim import constants as C
 from haco_bench.sim.scene import new_spec
 from haco_bench.tasks.spec import TaskSpec, load_spec
 
@@ -82,6 +83,41 @@ class Task(abc.ABC):
     def privileged_state(self, model: mujoco.MjModel, data: mujoco.MjData) -> dict[str, np.ndarray]:
         """Object state for scripted experts (never part of the observation)."""
         return {}
+
+
+def robot_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """(ngeom,) bool: the geoms of either hand (the robot's collision types)."""
+    return (model.geom_contype == C.CONTYPE["left"]) | (model.geom_contype == C.CONTYPE["right"])
+
+
+def robot_normal_forces(
+    model: mujoco.MjModel, data: mujoco.MjData, group_of_geom: np.ndarray, n_groups: int,
+    robot_geom: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """(n_groups,) total normal force, N, of the robot's geoms on each group of object geoms
+    (``group_of_geom``: (ngeom,) the group of each geom, -1 for none), summed over the
+    contacts between a robot geom and a grouped one, in contact order; ``mj_contactForce``
+    is called on those contacts only."""
+    out = np.zeros(n_groups)
+    n = data.ncon
+    if n == 0:
+        return out
+    g = data.contact.geom[:n]
+    grp = group_of_geom[g]
+    hit = np.flatnonzero(((grp[:, 0] >= 0) & robot_geom[g[:, 1]])
+                         | ((grp[:, 1] >= 0) & robot_geom[g[:, 0]]))  # fmt: skip
+    f6 = np.zeros(6)
+    for cid in hit:
+        mujoco.mj_contactForce(model, data, int(cid), f6)
+        out[grp[cid].max()] += f6[0]
+    return out
+
+
+def set_free_pose(data: mujoco.MjData, qadr: int, pos: np.ndarray, rot: np.ndarray) -> None:
+    """Put a free joint (qpos address ``qadr``) at world position ``pos``, rotation ``rot``."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(rot, dtype=np.float64).ravel())
+    data.qpos[qadr : qadr + 7] = np.r_[pos, quat]
 
 
 def task_class(name: str) -> type[Task]:

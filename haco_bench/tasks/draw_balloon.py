@@ -29,7 +29,7 @@ import numpy as np
 from haco_bench.sim import constants as C
 from haco_bench.sim.grasp import BARREL_AXIS, BARREL_TOUCH, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, set_free_pose
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _RING_SEGMENTS = 12
@@ -233,9 +233,7 @@ class DrawBalloon(Task):
         self.tip = model.geom("pen_tip").id
         self.stand = model.body("stand").id
         self.pen_geoms = np.flatnonzero(model.geom_bodyid == self.pen)
-        self.robot_geom = (model.geom_contype == C.CONTYPE["left"]) | (
-            model.geom_contype == C.CONTYPE["right"]
-        )
+        self.robot_geom = robot_geoms(model)
         self.right_palm = model.body("right_palm").id
         self.right_hand_geom = model.geom_contype == C.CONTYPE["right"]
         self.balloon_q = model.joint("balloon_free").qposadr[0]
@@ -280,9 +278,7 @@ class DrawBalloon(Task):
         palm_rot = data.xmat[self.right_palm].reshape(3, 3)
         centre = BARREL_AXIS + [0.0, u(r.pen_slide_m), 0.0]
         data.qpos[self.hand_q_right] = barrel_grip_q(BARREL_TOUCH)
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, (palm_rot @ PEN_IN_PALM).ravel())
-        data.qpos[self.pen_q : self.pen_q + 7] = np.r_[palm_pos + palm_rot @ centre, quat]
+        set_free_pose(data, self.pen_q, palm_pos + palm_rot @ centre, palm_rot @ PEN_IN_PALM)
         self._reset_state()
         t = self.spec.template
         self._template_pts = np.concatenate(

@@ -41,7 +41,7 @@ import numpy as np
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _GAP = 0.0001  # between neighbouring plates at rest, m (no contacts until pressed)
@@ -241,10 +241,10 @@ class OpenBook(Task):
         ph = self.physics
         ph.bind(model)
         self.book = ph.book
-        self.is_page = np.zeros(model.ngeom, bool)
-        self.is_page[ph.plate_geoms[:-1]] = True  # the blocks; the front cover is board
+        self.page_group = np.full(model.ngeom, -1)  # hand_page_force: one group, the blocks
+        self.page_group[ph.plate_geoms[:-1]] = 0  # (the front cover is board)
         self.left_geom = model.geom_contype == C.CONTYPE["left"]
-        self.robot_geom = self.left_geom | (model.geom_contype == C.CONTYPE["right"])
+        self.robot_geom = robot_geoms(model)
         self.plate_index = np.full(model.ngeom, -1)
         self.plate_index[ph.plate_geoms] = np.arange(len(ph.plate_geoms))
         self._start = np.zeros(3)
@@ -265,17 +265,7 @@ class OpenBook(Task):
 
     def hand_page_force(self, model, data) -> float:
         """Total normal force of the hands on the page blocks, N."""
-        n = data.ncon
-        if n == 0:
-            return 0.0
-        g = data.contact.geom[:n]
-        hit = np.flatnonzero((self.is_page[g[:, 0]] & self.robot_geom[g[:, 1]])
-                             | (self.is_page[g[:, 1]] & self.robot_geom[g[:, 0]]))  # fmt: skip
-        f6, total = np.zeros(6), 0.0
-        for cid in hit:
-            mujoco.mj_contactForce(model, data, int(cid), f6)
-            total += f6[0]
-        return total
+        return float(robot_normal_forces(model, data, self.page_group, 1, self.robot_geom)[0])
 
     def left_holds(self, data, plates: np.ndarray) -> bool:
         """The left hand touches one of ``plates`` (indices into the plate list)."""

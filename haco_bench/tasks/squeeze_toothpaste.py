@@ -40,7 +40,7 @@ import numpy as np
 from haco_bench.sim import constants as C
 from haco_bench.sim.grasp import BARREL_AXIS, BARREL_TOUCH, barrel_grip_q, mirror
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces, set_free_pose
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _PLATE_HALF = 0.003  # half-thickness of a wall plate, m
@@ -369,14 +369,10 @@ class SqueezeToothpaste(Task):
         )
         self.plate_index = np.full(model.ngeom, -1)
         self.plate_index[self.plate_geoms.ravel()] = np.arange(2 * n)
-        self.robot_geom = (model.geom_contype == C.CONTYPE["left"]) | (
-            model.geom_contype == C.CONTYPE["right"]
-        )
+        self.robot_geom = robot_geoms(model)
         self.brush_geoms = np.flatnonzero(model.geom_bodyid == self.brush)
         self.wall_joints = model.dof_jntid[ph.wall_dof.ravel()]
-        self.hand_q = [
-            np.array([model.joint(f"{s}_{j}").qposadr[0] for j in C.HAND_JOINTS]) for s in C.SIDES
-        ]
+        self.left_hand_q = np.array([model.joint(f"left_{j}").qposadr[0] for j in C.HAND_JOINTS])
         self.brush_q = model.joint("brush_free").qposadr[0]
         self.brush_v = model.joint("brush_free").dofadr[0]
         self._reset_state()
@@ -405,33 +401,23 @@ class SqueezeToothpaste(Task):
         mujoco.mj_kinematics(model, data)
         # the tube on the shelf
         rest = self._tube_rest() + [u(r.tube_x_m), u(r.tube_y_m), 0.0]
-        _set_free(data, ph.tube_q, rest, TUBE_ON_SHELF)
+        set_free_pose(data, ph.tube_q, rest, TUBE_ON_SHELF)
         data.qpos[ph.wall_q.ravel()] = 0.0
         # the brush in the left hand's barrel grip, bristles up
-        data.qpos[self.hand_q[0]] = barrel_grip_q(BARREL_TOUCH)
+        data.qpos[self.left_hand_q] = barrel_grip_q(BARREL_TOUCH)
         lp, lr = data.xpos[self.left_palm], data.xmat[self.left_palm].reshape(3, 3)
         along = BRUSH_IN_PALM[:, 0] * (BRUSH_GRIP_OFFSET + u(r.brush_slide_m))
-        _set_free(data, self.brush_q, lp + lr @ (mirror(BARREL_AXIS, "left") + along),
-                  lr @ BRUSH_IN_PALM)  # fmt: skip
+        set_free_pose(data, self.brush_q, lp + lr @ (mirror(BARREL_AXIS, "left") + along),
+                      lr @ BRUSH_IN_PALM)  # fmt: skip
         self._reset_state()
         self._tube_ref = rest
 
     # ------------------------------------------------------------------------- contacts
     def _plate_forces(self, model, data) -> np.ndarray:
         """(2 * sections,) total normal force of the robot on each wall plate, N."""
-        out = np.zeros(self.plate_geoms.size)
-        n = data.ncon
-        if n == 0:
-            return out
-        g = data.contact.geom[:n]
-        pi = self.plate_index[g]
-        hit = np.flatnonzero(((pi[:, 0] >= 0) & self.robot_geom[g[:, 1]])
-                             | ((pi[:, 1] >= 0) & self.robot_geom[g[:, 0]]))  # fmt: skip
-        f6 = np.zeros(6)
-        for cid in hit:
-            mujoco.mj_contactForce(model, data, int(cid), f6)
-            out[max(pi[cid])] += f6[0]
-        return out
+        return robot_normal_forces(
+            model, data, self.plate_index, self.plate_geoms.size, self.robot_geom
+        )
 
     def _in_palm(self, data, body: int, palm: int) -> np.ndarray:
         rot = data.xmat[palm].reshape(3, 3)
@@ -556,9 +542,3 @@ class SqueezeToothpaste(Task):
             "bristles_half_size": model.geom_size[b].copy(),
             "paste_released": np.array(self.physics.released),
         }
-
-
-def _set_free(data: mujoco.MjData, qadr: int, pos: np.ndarray, rot: np.ndarray) -> None:
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.asarray(rot).ravel())
-    data.qpos[qadr : qadr + 7] = np.r_[pos, quat]

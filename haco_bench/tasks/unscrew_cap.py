@@ -21,7 +21,7 @@ import numpy as np
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
@@ -189,9 +189,10 @@ class UnscrewCap(Task):
         self.bottle_geoms = np.flatnonzero(model.geom_bodyid == self.bottle)
         self.cap_geoms = np.flatnonzero(model.geom_bodyid == self.cap)
         self.object_geoms = np.r_[self.bottle_geoms, self.cap_geoms]
-        self.robot_geom = (model.geom_contype == C.CONTYPE["left"]) | (
-            model.geom_contype == C.CONTYPE["right"]
-        )
+        self.robot_geom = robot_geoms(model)
+        self.load_group = np.full(model.ngeom, -1)  # contact_loads: 0 the wall, 1 the cap
+        self.load_group[self.wall] = 0
+        self.load_group[self.cap_geoms] = 1
         self.eq_thread = model.equality("thread").id
         self.eq_weld = model.equality("cap_on_thread").id
         self.hinge_q = model.joint("cap_hinge").qposadr[0]
@@ -267,23 +268,8 @@ class UnscrewCap(Task):
         Only the wall counts for the bottle: a thin PET wall buckles under a squeeze,
         while the shoulder and neck carry axial (top) loads of the order of 100 N.
         """
-        n = data.ncon
-        if n == 0:
-            return 0.0, 0.0
-        g = data.contact.geom[:n]
-        robot = self.robot_geom[g[:, 0]] | self.robot_geom[g[:, 1]]
-        body = model.geom_bodyid[g]
-        on_wall = robot & ((g[:, 0] == self.wall) | (g[:, 1] == self.wall))
-        on_cap = robot & ((body[:, 0] == self.cap) | (body[:, 1] == self.cap))
-        f6 = np.zeros(6)
-        loads = []
-        for sel in (on_wall, on_cap):
-            total = 0.0
-            for cid in np.flatnonzero(sel):
-                mujoco.mj_contactForce(model, data, int(cid), f6)
-                total += f6[0]
-            loads.append(total)
-        return loads[0], loads[1]
+        wall, cap = robot_normal_forces(model, data, self.load_group, 2, self.robot_geom)
+        return float(wall), float(cap)
 
     def evaluate(self, model, data) -> TaskStatus:
         lim = self.spec.limits
