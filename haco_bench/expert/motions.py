@@ -37,6 +37,14 @@ def hold_action(env) -> np.ndarray:
     return np.clip(a, env.action_space.low, env.action_space.high)
 
 
+def hold_start_grips(env) -> np.ndarray:
+    """`hold_action` with both hands commanded to the task's start targets
+    (`Task.initial_hand_q`): the arms stay, the grips the task starts with keep closing."""
+    a = hold_action(env)
+    a[18:62] = env.unwrapped.task.initial_hand_q()
+    return a
+
+
 def _rz(psi: float) -> np.ndarray:
     c, s = np.cos(psi), np.sin(psi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

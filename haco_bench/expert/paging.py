@@ -18,7 +18,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from haco_bench.control import mat_to_rot6d
-from haco_bench.expert.motions import BRACE_ROT, FINGERS_DOWN, hold_action
+from haco_bench.expert.motions import BRACE_ROT, FINGERS_DOWN, hold_start_grips
 from haco_bench.sim import constants as C
 
 # Right hand reaching the fore-edge with the thumb: fingers curled into a fist, thumb
@@ -72,8 +72,7 @@ def thumb_turn(
     base = env.unwrapped
     task, d = base.task, base.data
     ph, b = task.physics, task.spec.book
-    a = hold_action(env)
-    a[18:62] = task.initial_hand_q()
+    a = hold_start_grips(env)
     ee = base._ee_sites[1]
     dt = base.dt
     book = d.xpos[ph.book].copy()
@@ -113,8 +112,7 @@ def hold_open(env, *, depth_m: float, steps: int = 30) -> Iterator[np.ndarray]:
     base = env.unwrapped
     task, d, m = base.task, base.data, base.model
     ph, b = task.physics, task.spec.book
-    a = hold_action(env)
-    a[18:62] = task.initial_hand_q()
+    a = hold_start_grips(env)
     a[3:9] = mat_to_rot6d(BRACE_ROT)
     book = d.xpos[ph.book]
     point = np.array([book[0], book[1] + b.width_m / 3, ph.turned_top(m, d)])

@@ -15,7 +15,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from haco_bench.expert.motions import FINGERS_DOWN, hold_action, press_hand_q
+from haco_bench.expert.motions import FINGERS_DOWN, hold_start_grips, press_hand_q
 from haco_bench.sim.robot import EE_POS
 
 # Right hand pressing the tube: index and middle straight (a tip load along the finger
@@ -41,8 +41,7 @@ def squeeze_line(
     lifted."""
     base = env.unwrapped
     task, d, m = base.task, base.data, base.model
-    a = hold_action(env)
-    a[18:62] = task.initial_hand_q()
+    a = hold_start_grips(env)
     left_ee = base._ee_sites[0]
     b = task.bristles
     half = m.geom_size[b]

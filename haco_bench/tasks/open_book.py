@@ -322,6 +322,7 @@ class OpenBook(Task):
 
     def plan(self, env):
         """The scripted, force-blind operator plan (haco_bench.expert.paging)."""
+        from haco_bench.expert.motions import hold_start_grips
         from haco_bench.expert.paging import hold_open, thumb_turn
 
         p = self.spec.plan
@@ -330,17 +331,9 @@ class OpenBook(Task):
             turn_speed_deg_s=p.turn_speed_deg_s,
         )  # fmt: skip
         for _ in range(20):  # the section falls over
-            yield _hold(env)
+            yield hold_start_grips(env)
         yield from hold_open(env, depth_m=p.hold_depth_m)
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         ph = self.physics
         return {"book_pos": data.xpos[self.book].copy(), "plate_deg": ph.angles_deg(data)}
-
-
-def _hold(env) -> np.ndarray:
-    from haco_bench.expert.motions import hold_action
-
-    a = hold_action(env)
-    a[18:62] = env.unwrapped.task.initial_hand_q()
-    return a
