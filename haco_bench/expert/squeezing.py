@@ -48,7 +48,7 @@ def squeeze_line(
     finger_offset = FINGERS_DOWN @ (np.asarray(EE_POS) - TUBE_PRESS_POINT)
 
     def landing() -> np.ndarray:
-        """Where the paste meets the bristles' top: under the nozzle, 3 mm out."""
+        """Where the paste meets the bristles' top: under the nozzle, 4 mm out."""
         out = -d.xmat[task.tube].reshape(3, 3)[:, 2]
         return d.site_xpos[task.nozzle_site] + 0.004 * out - [0.0, 0.0, drop_height_m]
 

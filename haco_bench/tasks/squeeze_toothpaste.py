@@ -361,7 +361,6 @@ class SqueezeToothpaste(Task):
         self.tube, self.brush = ph.tube, ph.brush
         self.nozzle_site = ph.nozzle_site
         self.bristles = ph.bristles
-        self.right_palm = model.body("right_palm").id
         self.left_palm = model.body("left_palm").id
         n = self.spec.tube.sections
         self.plate_geoms = np.array(
@@ -377,8 +376,7 @@ class SqueezeToothpaste(Task):
         self.brush_v = model.joint("brush_free").dofadr[0]
         self._reset_state()
 
-    def _reset_state(self) -> None:
-        self.physics.reset_state()
+    def _reset_state(self) -> None:  # the paste's state is the physics' (park, bind)
         self._tube_ref = self._tube_rest()  # where the tube was laid on the shelf
         self._brush_ref: np.ndarray | None = None  # brush in the left palm frame, first held
         self._plate_force = 0.0
@@ -419,15 +417,15 @@ class SqueezeToothpaste(Task):
             model, data, self.plate_index, self.plate_geoms.size, self.robot_geom
         )
 
-    def _in_palm(self, data, body: int, palm: int) -> np.ndarray:
-        rot = data.xmat[palm].reshape(3, 3)
-        return rot.T @ (data.xpos[body] - data.xpos[palm])
+    def _brush_in_palm(self, data) -> np.ndarray:
+        rot = data.xmat[self.left_palm].reshape(3, 3)
+        return rot.T @ (data.xpos[self.brush] - data.xpos[self.left_palm])
 
     def after_step(self, model, data) -> None:
         self.physics.emit(model, data)
         self._plate_force = float(self._plate_forces(model, data).max())
         if self._brush_ref is None:
-            self._brush_ref = self._in_palm(data, self.brush, self.left_palm)
+            self._brush_ref = self._brush_in_palm(data)
 
     def away(self, data) -> tuple[float, float]:
         """(m) how far the tube has moved over the shelf from where it was laid, and the
@@ -435,7 +433,7 @@ class SqueezeToothpaste(Task):
         tube = float(np.linalg.norm(data.xpos[self.tube, :2] - self._tube_ref[:2]))
         if self._brush_ref is None:
             return tube, 0.0
-        rel = self._in_palm(data, self.brush, self.left_palm) - self._brush_ref
+        rel = self._brush_in_palm(data) - self._brush_ref
         return tube, float(np.linalg.norm(rel))
 
     def paste_state(self, model, data) -> tuple[int, int, int]:
@@ -487,14 +485,16 @@ class SqueezeToothpaste(Task):
         return TaskStatus(success, failure, float(progress), terms)
 
     # ---------------------------------------------------------------------- start pose
-    def press_point(self, data) -> np.ndarray:
-        """World point on the tube's top wall between the pressed sections' centres (under
-        the index and middle pads of the press)."""
+    def _press_local(self) -> np.ndarray:
+        """The point on the tube's top wall between the pressed sections' centres (under
+        the index and middle pads of the press), tube frame."""
         t, k = self.spec.tube, self.spec.shelf.tube_press_sections
         half = t.sections * t.section_length_m / 2
-        z = half - (np.mean(k) + 0.5) * t.section_length_m  # along the tube, its frame
-        local = np.array([t.radius_m + 0.0008, 0.0, z])
-        return data.xpos[self.tube] + data.xmat[self.tube].reshape(3, 3) @ local
+        return np.array([t.radius_m + 0.0008, 0.0, half - (np.mean(k) + 0.5) * t.section_length_m])
+
+    def press_point(self, data) -> np.ndarray:
+        """`_press_local` in the world, where the tube is now."""
+        return data.xpos[self.tube] + data.xmat[self.tube].reshape(3, 3) @ self._press_local()
 
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Left: the brush held off to the side of the nozzle; right: fingers down, 4 cm
@@ -503,10 +503,7 @@ class SqueezeToothpaste(Task):
         from haco_bench.expert.squeezing import TUBE_PRESS_POINT
         from haco_bench.sim.robot import EE_POS
 
-        t, k = self.spec.tube, self.spec.shelf.tube_press_sections
-        half = t.sections * t.section_length_m / 2
-        rest = self._tube_rest()
-        press = rest + [0.0, (np.mean(k) + 0.5) * t.section_length_m - half, t.radius_m + 0.0008]
+        press = self._tube_rest() + TUBE_ON_SHELF @ self._press_local()
         right = press + [0.0, 0.0, 0.04] + FINGERS_DOWN @ (np.asarray(EE_POS) - TUBE_PRESS_POINT)
         return [
             (np.array([0.07, 0.04, TABLE_Z + 0.09]), BRUSH_ROT),
