@@ -26,7 +26,8 @@ the run. Progress is the task's own 0–1 measure at the end of the episode (Uns
 0.8 × turns / 1.5 + 0.2 × lift once free; DrawBalloon: 0.1 while the marker is held +
 0.9 × template coverage / 0.8; SqueezeToothpaste: 0.1 once the brush is held + 0.9 ×
 paste on the bristles / 0.2 mL; OpenBook: the front cover's turn / 120° while at least two
-plates stay flat). Forces are fingertip forces over
+plates stay flat; InsertCard: card B's share over card A / 0.8). Forces are fingertip
+forces over
 contact-active pad readings (> 0.05 N);
 excess is the per-episode integral of force above the task's safe force.
 """

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from haco_bench.control import mat_to_rot6d
+from haco_bench.sim import constants as C
 from haco_bench.sim.robot import EE_POS
 
 # Fingers down, palm facing +x, thumb toward -y (the UnscrewCap start orientation).
@@ -43,6 +44,17 @@ def hold_start_grips(env) -> np.ndarray:
     a = hold_action(env)
     a[18:62] = env.unwrapped.task.initial_hand_q()
     return a
+
+
+def pad_surface(env, side: str, digits=("index", "middle")) -> np.ndarray:
+    """World point: the mean of ``digits``' pad surface points on hand ``side`` (each pad
+    site pushed out along its outward normal by the pad radius), where those pads meet what
+    is under them."""
+    base = env.unwrapped
+    m, d = base.model, base.data
+    r = C.PAD_RADIUS["finger"]
+    sites = [m.site(f"{side}_{f}_pad_site").id for f in digits]
+    return np.mean([d.site_xpos[s] + r * d.site_xmat[s].reshape(3, 3)[:, 2] for s in sites], axis=0)
 
 
 def _rz(psi: float) -> np.ndarray:

@@ -22,6 +22,7 @@ TASKS = {
     "draw_balloon": "haco_bench.tasks.draw_balloon:DrawBalloon",
     "squeeze_toothpaste": "haco_bench.tasks.squeeze_toothpaste:SqueezeToothpaste",
     "open_book": "haco_bench.tasks.open_book:OpenBook",
+    "insert_card": "haco_bench.tasks.insert_card:InsertCard",
 }
 
 

@@ -1,15 +1,29 @@
-"""HACo/InsertCard-v0 groundwork (issue 6; not registered yet): a playing card that bends
-and creases.
+"""HACo/InsertCard-v0: slide a playing card into the fingertip grasp that holds another.
+
+Card A lies on the table under three left fingertips in a row along it; the right hand
+holds card B by its trailing end in a scissor grip (index and middle pads) and slides it,
+tip first, along A and under the left fingertips, which open to let it in and close on
+both cards. Success: B over A by ``inserted`` of its length, along A (``align_deg``,
+``align_offset_m``), held by the left hand alone (touching it, lying on A, the right hand
+off it), for ``success_hold_s``.
 
 Physics (DESIGN §11, cards as rigid strips on yielding hinges). A card is a chain of
 ``strips`` thin boxes along its long side, each hinged to the previous one about the
 card's short axis. A hinge's stiffness is the strip's bending stiffness, EI / L_strip with
 EI = E t³ W / 12; past ``yield_rad`` of bend the hinge yields for good (``springyield``:
 the plastic offset it keeps is the crease). Each card's strips collide with the hands,
-the table and other objects but not with each other (a chain's neighbours are filtered
-as parent and child; the rest through the card's own contype bit), so a card can touch a
-second card. The crease is read from the deformed shape: the largest plastic offset of
-any hinge, in degrees.
+the table and the other card but not with each other (a chain's neighbours are filtered
+as parent and child; the rest through the card's own contype bit). Two numerical
+choices, both because MuJoCo's soft contacts penetrate: the collision boxes are
+``contact_thickness_m`` thick (a fingertip pad sinks about 1 mm into what it presses and
+would reach the table through a 0.3 mm box), and a card's inertia is ``inertial_mass_kg``
+with gravity compensated down to its weight ``mass_kg`` (a soft contact is as stiff as the
+bodies in it are heavy: at 1.8 g a pad sinks through the card).
+
+Failures, from the physics: ``crease`` (a permanent bend, the largest plastic hinge
+offset, over ``crease_deg``: a card pushed on against a stop buckles between the hands),
+``drop`` (card A dragged ``drop_distance_m`` or a card off the table, or card B in
+neither hand for ``drop_hold_s``).
 """
 
 from __future__ import annotations
@@ -20,7 +34,11 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
-from haco_bench.tasks.spec import TaskSpec
+from haco_bench.sim.robot import TABLE_Z
+from haco_bench.tasks.base import Task, TaskStatus, set_free_pose
+from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
+
+CARD_BITS = 8 | 16  # contype bits of the cards (one each), above the scene's 1, 2, 4
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -28,7 +46,9 @@ class Card:
     length_m: float
     width_m: float
     thickness_m: float
+    contact_thickness_m: float
     mass_kg: float
+    inertial_mass_kg: float
     youngs_modulus_pa: float
     yield_strain: float
     strips: int
@@ -37,8 +57,53 @@ class Card:
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class Layout:
+    x_m: float
+    a_start_y_m: float
+    b_gap_m: float
+    b_lift_m: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Limits:
+    crease_deg: float
+    inserted: float
+    align_deg: float
+    align_offset_m: float
+    drop_distance_m: float
+    drop_hold_s: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Randomization:
+    cards_x_m: tuple[float, float]
+    cards_y_m: tuple[float, float]
+    b_slide_m: tuple[float, float]
+    friction: tuple[float, float]
+    stiffness_scale: tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class Plan:
+    grip_overlap_m: float
+    grip_squeeze_rad: float
+    stop_past_end_m: float
+    hold_depth_m: float
+    open_rad: float
+    close_rad: float
+    push_depth_m: float
+    push_to: float
+    push_speed_m_s: float
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class InsertCardSpec(TaskSpec):
     card: Card
+    layout: Layout
+    limits: Limits
+    randomization: Randomization
+    plan: Plan
+    compliance: ComplianceSpec
 
 
 def bending_stiffness(card: Card) -> float:
@@ -69,8 +134,8 @@ class CardPhysics:
         free joint (else it is fixed to ``parent``). Returns the first strip's body."""
         c = self.card
         n, ls = c.strips, c.length_m / c.strips
-        ct = C.CONTYPE["object"] | self.bit
-        ca = (C.CONAFFINITY["object"] | C.CONTYPE["left"] | C.CONTYPE["right"]) & ~self.bit
+        ct = self.bit  # only this card has the bit: its strips skip each other
+        ca = C.CONTYPE["object"] | C.CONTYPE["left"] | C.CONTYPE["right"] | (CARD_BITS & ~self.bit)
         k, y = hinge_stiffness(c), hinge_yield(c)
         body = first = parent.add_body(name=f"{self.name}_strip0", pos=pos, quat=quat)
         if free:
@@ -84,10 +149,11 @@ class CardPhysics:
                     damping=c.hinge_damping_nms_per_rad,
                     armature=1e-6,  # implicitfast needs a little inertia on these light hinges
                 )  # fmt: skip
+            body.gravcomp = 1.0 - c.mass_kg / c.inertial_mass_kg  # it weighs mass_kg
             body.add_geom(
                 name=f"{self.name}_geom{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=(ls / 2, c.width_m / 2, c.thickness_m / 2), pos=(ls / 2, 0.0, 0.0),
-                mass=c.mass_kg / n, friction=(c.friction, 0.005, 0.0001),
+                size=(ls / 2, c.width_m / 2, c.contact_thickness_m / 2), pos=(ls / 2, 0.0, 0.0),
+                mass=c.inertial_mass_kg / n, friction=(c.friction, 0.005, 0.0001),
                 rgba=(0.96, 0.95, 0.92, 1) if i % 2 else (0.93, 0.92, 0.9, 1),
                 contype=ct, conaffinity=ca,
             )  # fmt: skip
@@ -108,3 +174,148 @@ class CardPhysics:
         """The card's crease: the largest permanent (plastic) bend of any hinge, degrees."""
         adr = model.jnt_plasticadr[self.hinges]
         return float(np.degrees(np.abs(data.plastic[adr]).max()))
+
+    def ends(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """World points of the card's two ends on its centre line: the first strip's
+        hinge end and the last strip's free end."""
+        last = self.strips[-1]
+        ls = self.card.length_m / self.card.strips
+        tip = data.xpos[last] + data.xmat[last].reshape(3, 3)[:, 0] * ls
+        return data.xpos[self.strips[0]].copy(), tip
+
+
+# A card's strips run along its first strip's +x: turned 90° about z, along world +y.
+_ALONG_Y = (np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5))
+
+
+class InsertCard(Task):
+    name = "insert_card"
+    spec_cls = InsertCardSpec
+    failure_reasons = ("crease", "drop")
+    spec: InsertCardSpec
+
+    def __init__(self, spec: InsertCardSpec | None = None) -> None:
+        super().__init__(spec)
+        self.a = CardPhysics(self.spec.card, "card_a", bit=8)
+        self.b = CardPhysics(self.spec.card, "card_b", bit=16)
+
+    def build(self, spec: mujoco.MjSpec) -> None:
+        c, lay = self.spec.card, self.spec.layout
+        t = c.contact_thickness_m
+        self.a.build(spec.worldbody, pos=(lay.x_m, lay.a_start_y_m, TABLE_Z + t / 2), quat=_ALONG_Y)
+        # B is put in the right hand's grip by `reset`; built flat beside A
+        self.b.build(
+            spec.worldbody, pos=(lay.x_m, lay.a_start_y_m - c.length_m - 0.02, TABLE_Z + t / 2),
+            quat=_ALONG_Y,
+        )  # fmt: skip
+
+    def bind(self, model: mujoco.MjModel) -> None:
+        self.a.bind(model)
+        self.b.bind(model)
+        self.a_q = model.joint("card_a_free").qposadr[0]
+        self.b_q = model.joint("card_b_free").qposadr[0]
+        self.left_geom = model.geom_contype == C.CONTYPE["left"]
+        self.right_geom = model.geom_contype == C.CONTYPE["right"]
+        self.a_geom = np.isin(np.arange(model.ngeom), self.a.geoms)
+        self.b_geom = np.isin(np.arange(model.ngeom), self.b.geoms)
+        self.grip_pads = [model.geom(f"right_{f}_pad").id for f in ("index", "middle")]
+        self._a_start = np.zeros(3)
+        self._loose = 0  # control steps card B has been in neither hand
+
+    def reset(self, model, pristine, data, rng) -> None:
+        r, p = self.spec.randomization, self.spec.plan
+        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
+        geoms = np.r_[self.a.geoms, self.b.geoms]
+        model.geom_friction[geoms, 0] = pristine.geom_friction[geoms, 0] * u(r.friction)
+        hinges = np.r_[self.a.hinges, self.b.hinges]
+        model.jnt_stiffness[hinges] = pristine.jnt_stiffness[hinges] * u(r.stiffness_scale)
+        data.qpos[self.a_q : self.a_q + 2] += [u(r.cards_x_m), u(r.cards_y_m)]
+        # B between the right index and middle pads (the hand is at its start pose): flat in
+        # the gap, along the fingers, its trailing end grip_overlap_m behind the pad centres
+        mujoco.mj_kinematics(model, data)
+        pi, pm = (data.geom_xpos[g] for g in self.grip_pads)
+        along = data.site_xmat[model.site("right_ee").id].reshape(3, 3)[:, 2]
+        normal = pm - pi
+        normal -= along * np.dot(normal, along)
+        normal /= np.linalg.norm(normal)
+        rot = np.column_stack([along, np.cross(normal, along), normal])
+        end = 0.5 * (pi + pm) - along * (p.grip_overlap_m + u(r.b_slide_m))
+        set_free_pose(data, self.b_q, end, rot)
+        mujoco.mj_kinematics(model, data)
+        self._a_start = self._mid(*self.a.ends(data))
+        self._loose = 0
+
+    @staticmethod
+    def _mid(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+        return 0.5 * (p0 + p1)
+
+    def geometry(self, data) -> dict[str, float]:
+        """B relative to A: overlap (share of B's length over A, along A's long axis),
+        yaw between their long axes (degrees), centre-line offset (m)."""
+        a0, a1 = self.a.ends(data)
+        b0, b1 = self.b.ends(data)
+        axis = (a1 - a0)[:2]
+        length = float(np.linalg.norm(axis))
+        axis /= length
+        s0, s1 = (float(np.dot((p - a0)[:2], axis)) for p in (b0, b1))
+        lo, hi = min(s0, s1), max(s0, s1)
+        overlap = max(0.0, min(hi, length) - max(lo, 0.0)) / self.spec.card.length_m
+        bdir = (b1 - b0)[:2]
+        cross = axis[0] * bdir[1] - axis[1] * bdir[0]
+        yaw = float(np.degrees(np.arctan2(abs(cross), float(np.dot(axis, bdir)))))
+        m = self._mid(b0, b1)[:2] - a0[:2]
+        offset = float(abs(axis[0] * m[1] - axis[1] * m[0]))
+        return {"inserted": overlap, "yaw_deg": yaw, "offset_m": offset}
+
+    def _touching(self, data, first: np.ndarray, second: np.ndarray) -> bool:
+        n = data.ncon
+        if n == 0:
+            return False
+        g = data.contact.geom[:n]
+        return bool(np.any((first[g[:, 0]] & second[g[:, 1]]) | (first[g[:, 1]] & second[g[:, 0]])))
+
+    def evaluate(self, model, data) -> TaskStatus:
+        lim = self.spec.limits
+        crease = max(self.a.crease_deg(model, data), self.b.crease_deg(model, data))
+        geo = self.geometry(data)
+        moved = float(np.linalg.norm((self._mid(*self.a.ends(data)) - self._a_start)[:2]))
+        low = min(data.xpos[self.a.strips, 2].min(), data.xpos[self.b.strips, 2].min())
+        left_b = self._touching(data, self.left_geom, self.b_geom)
+        right_b = self._touching(data, self.right_geom, self.b_geom)
+        on_a = self._touching(data, self.a_geom, self.b_geom)
+        self._loose = 0 if left_b or right_b else self._loose + 1
+        loose_s = self._loose / self.spec.control_hz
+        failure = None
+        if crease > lim.crease_deg:
+            failure = "crease"
+        elif moved > lim.drop_distance_m or low < TABLE_Z - 0.01 or loose_s >= lim.drop_hold_s:
+            failure = "drop"
+        aligned = geo["yaw_deg"] < lim.align_deg and geo["offset_m"] < lim.align_offset_m
+        held = left_b and on_a and not right_b
+        success = geo["inserted"] >= lim.inserted and aligned and held
+        progress = float(np.clip(geo["inserted"] / lim.inserted, 0.0, 1.0))
+        terms = {
+            **geo, "crease_deg": crease, "a_moved_m": moved, "left_holds_b": float(left_b),
+            "right_touches_b": float(right_b), "b_on_a": float(on_a), "b_loose_s": loose_s,
+        }  # fmt: skip
+        return TaskStatus(success, failure, progress, terms)
+
+    def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Left: fingertips 3 cm over A's held point; right: 3 cm over B's pushed point."""
+        from haco_bench.expert.inserting import start_poses
+
+        return start_poses(self)
+
+    def initial_hand_q(self) -> np.ndarray:
+        from haco_bench.expert.inserting import left_card_q, right_card_q
+
+        return np.r_[left_card_q(), right_card_q(self.spec.plan.grip_squeeze_rad)]
+
+    def plan(self, env):
+        """The scripted, force-blind operator plan (haco_bench.expert.inserting)."""
+        from haco_bench.expert.inserting import slide_in
+
+        yield from slide_in(env)
+
+    def privileged_state(self, model, data) -> dict[str, np.ndarray]:
+        return {"card_a": np.r_[self.a.ends(data)], "card_b": np.r_[self.b.ends(data)]}
