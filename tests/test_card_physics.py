@@ -1,4 +1,4 @@
-"""InsertCard groundwork (not registered yet): a card of strips on yielding hinges bends as
+"""InsertCard's card on its own (no robot): a card of strips on yielding hinges bends as
 a beam does under a tip load, springs back from a gentle push, keeps a crease from a hard
 one, and lies flat on the table."""
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from haco_bench.envs.base import HACoEnv
-from haco_bench.expert import hold_action
+from haco_bench.expert.motions import hold_start_grips
 from haco_bench.sim import constants as C
 from tests.stepping import rollout, run
 
@@ -22,15 +22,8 @@ def env():
     e.close()
 
 
-def still(env) -> np.ndarray:
-    """Both arms where they are, both hands at their start grips (B in the right one)."""
-    a = hold_action(env)
-    a[18:62] = env.task.initial_hand_q()
-    return a
-
-
 def test_holding_still_is_neither_success_nor_failure(env):
-    info = run(env, still(env), 40)
+    info = run(env, hold_start_grips(env), 40)
     assert info["failure"] is None and not info["success"]
     assert info["task/right_touches_b"] == 1.0  # B stays in the scissor grip
     assert info["task/crease_deg"] == 0.0
@@ -55,7 +48,7 @@ def test_expert_inserts_the_card_and_the_left_hand_holds_both(env):
 def test_grip_opened_in_the_air_drops_the_card(env):
     from haco_bench.expert.inserting import grip_q
 
-    a = still(env)
+    a = hold_start_grips(env)
     a[40:62] = grip_q(0.35)
     info = run(env, a, 40)
     assert info["failure"] == "drop"
@@ -69,7 +62,7 @@ def test_card_a_shoved_along_the_table_drops(env):
         d.xfrc_applied[t.a.strips, :3] = [0.0, 0.0, 0.0]
         d.xfrc_applied[t.a.strips[5], :3] = [0.5, 0.0, 0.0]  # over the table's friction
 
-    info = run(env, still(env), 60, shove)
+    info = run(env, hold_start_grips(env), 60, shove)
     assert info["failure"] == "drop"
     assert info["task/a_moved_m"] > t.spec.limits.drop_distance_m
 

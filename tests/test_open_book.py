@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from haco_bench.envs.base import HACoEnv
-from haco_bench.expert import hold_action
+from haco_bench.expert.motions import hold_start_grips
 from tests.stepping import rollout, run
 
 
@@ -19,14 +19,8 @@ def env():
     e.close()
 
 
-def still(env) -> np.ndarray:
-    a = hold_action(env)
-    a[18:62] = env.task.initial_hand_q()
-    return a
-
-
 def test_holding_still_is_neither_success_nor_failure(env):
-    info = run(env, still(env), 30)
+    info = run(env, hold_start_grips(env), 30)
     assert info["failure"] is None and not info["success"]
     assert info["task/flat_plates"] == env.task.spec.book.blocks + 1
     assert info["task/max_hinge_load_n"] < 0.5
@@ -52,7 +46,7 @@ def test_a_block_wrenched_away_from_the_spine_tears(env):
     def wrench():
         d.xfrc_applied[block, :3] = [0.0, -5.0, 0.0]
 
-    info = run(env, still(env), 20, wrench)
+    info = run(env, hold_start_grips(env), 20, wrench)
     assert info["failure"] == "tear"
     assert info["task/max_hinge_load_n"] > t.spec.limits.tear_force_n
 
@@ -63,7 +57,7 @@ def test_book_shoved_along_drops(env):
     def shove():
         d.xfrc_applied[t.book, :3] = [6.0, 0.0, 0.0]  # along the spine, twice the friction
 
-    info = run(env, still(env), 60, shove)
+    info = run(env, hold_start_grips(env), 60, shove)
     assert info["failure"] == "drop"
 
 

@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.control import mat_to_rot6d
-from haco_bench.expert.motions import hold_start_grips
+from haco_bench.expert.motions import hold_start_grips, rz
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
 
@@ -118,11 +118,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     v = np.array(v, dtype=np.float64)
     v[2] = 0.0
     return v / np.linalg.norm(v)
-
-
-def _rz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _yaw(axis: np.ndarray, v: np.ndarray) -> float:
@@ -240,7 +235,7 @@ def slide_in(env, *, approach_steps: int = 30) -> Iterator[np.ndarray]:
         b0, b1 = task.b.ends(d)
         if state != "shut":  # keep B along A: the wrist turns against B's yaw in the grip
             psi = float(np.clip(psi - _ALIGN_GAIN * _yaw(axis, b1 - b0), -_ALIGN_MAX, _ALIGN_MAX))
-            a[12:18] = mat_to_rot6d(_rz(psi) @ RIGHT_ROT)
+            a[12:18] = mat_to_rot6d(rz(psi) @ RIGHT_ROT)
         tip = float(np.dot(b1, axis))
         if state == "closed" and tip > index_y - 0.02:
             state = "open"

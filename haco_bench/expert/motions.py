@@ -15,7 +15,6 @@ from collections.abc import Iterator
 import numpy as np
 
 from haco_bench.control import mat_to_rot6d
-from haco_bench.sim import constants as C
 from haco_bench.sim.robot import EE_POS
 
 # Fingers down, palm facing +x, thumb toward -y (the UnscrewCap start orientation).
@@ -46,18 +45,8 @@ def hold_start_grips(env) -> np.ndarray:
     return a
 
 
-def pad_surface(env, side: str, digits=("index", "middle")) -> np.ndarray:
-    """World point: the mean of ``digits``' pad surface points on hand ``side`` (each pad
-    site pushed out along its outward normal by the pad radius), where those pads meet what
-    is under them."""
-    base = env.unwrapped
-    m, d = base.model, base.data
-    r = C.PAD_RADIUS["finger"]
-    sites = [m.site(f"{side}_{f}_pad_site").id for f in digits]
-    return np.mean([d.site_xpos[s] + r * d.site_xmat[s].reshape(3, 3)[:, 2] for s in sites], axis=0)
-
-
-def _rz(psi: float) -> np.ndarray:
+def rz(psi: float) -> np.ndarray:
+    """Rotation by ``psi`` about world z."""
     c, s = np.cos(psi), np.sin(psi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -94,7 +83,7 @@ def cap_scissor_lift(
     if psi_rad is None:  # keep the hand's current yaw about the vertical
         x = d.site_xmat[base._ee_sites[1]].reshape(3, 3)[:, 0]
         psi_rad = float(np.arctan2(x[1], x[0]))
-    rot = _rz(psi_rad) @ FINGERS_DOWN
+    rot = rz(psi_rad) @ FINGERS_DOWN
     a[12:18] = mat_to_rot6d(rot)
     mid = d.xpos[task.cap] + [0.0, 0.0, -0.002]  # upper skirt: the pads clear the neck
 
@@ -137,7 +126,7 @@ def cap_press_turn(
         return (
             state["top"]
             + [0.0, 0.0, h]
-            + _rz(psi) @ FINGERS_DOWN @ (np.asarray(EE_POS) - PRESS_POINT)
+            + rz(psi) @ FINGERS_DOWN @ (np.asarray(EE_POS) - PRESS_POINT)
         )
 
     def move(n: int, psi: float, h: float) -> Iterator[np.ndarray]:
@@ -146,7 +135,7 @@ def cap_press_turn(
             f = i / n
             ps = psi0 + (psi - psi0) * f
             a[9:12] = p0 + (ee(ps, h) - p0) * f
-            a[12:18] = mat_to_rot6d(_rz(ps) @ FINGERS_DOWN)
+            a[12:18] = mat_to_rot6d(rz(ps) @ FINGERS_DOWN)
             a[40:62] = q0 + (press_hand_q() - q0) * f
             yield a.copy()
         state["psi"] = psi

@@ -18,7 +18,8 @@ from collections.abc import Iterator
 import numpy as np
 
 from haco_bench.control import mat_to_rot6d
-from haco_bench.expert.motions import BRACE_ROT, FINGERS_DOWN, hold_start_grips, pad_surface
+from haco_bench.expert.motions import BRACE_ROT, FINGERS_DOWN, hold_start_grips
+from haco_bench.sim import constants as C
 
 # Right hand reaching the fore-edge with the thumb: fingers curled into a fist, thumb
 # out (CMC flexed and abducted, MCP and IP bent so the pad, not the proximal phalanx,
@@ -115,11 +116,18 @@ def hold_open(env, *, depth_m: float, steps: int = 30) -> Iterator[np.ndarray]:
     a[3:9] = mat_to_rot6d(BRACE_ROT)
     book = d.xpos[ph.book]
     point = np.array([book[0], book[1] + b.width_m / 3, ph.turned_top(m, d)])
+    sites = [m.site(f"left_{f}_pad_site").id for f in ("index", "middle")]
+    r = C.PAD_RADIUS["finger"]
+
+    def pads() -> np.ndarray:  # the two pads' outward surface points, averaged
+        return np.mean(
+            [d.site_xpos[s] + r * d.site_xmat[s].reshape(3, 3)[:, 2] for s in sites], axis=0
+        )
 
     def move(n: int, target: np.ndarray) -> Iterator[np.ndarray]:
         p0 = a[0:3].copy()
         for i in range(1, n + 1):
-            goal = target + (d.site_xpos[base._ee_sites[0]] - pad_surface(env, "left"))
+            goal = target + (d.site_xpos[base._ee_sites[0]] - pads())
             a[0:3] = p0 + (goal - p0) * i / n
             yield a.copy()
 
