@@ -195,23 +195,20 @@ def slide_in(env, *, approach_steps: int = 30) -> Iterator[np.ndarray]:
     a_ends = task.a.ends(d)
     axis = np.r_[_unit(a_ends[1] - a_ends[0])[:2], 0.0]
     stop = stop_point(task, a_ends)
+    # the points each hand is steered by: the left ring pad's lowest point, card B's tip
     refs = (lambda: _pads(env, "left", ("ring",)), lambda: task.b.ends(d)[1])
-    offset = [d.site_xpos[ee[k]] - refs[k]() for k in (0, 1)]
 
-    def move(n: int, left=None, right=None, left_q=None, right_q=None) -> Iterator[np.ndarray]:
-        p0, q0 = (a[0:3].copy(), a[9:12].copy()), (a[18:40].copy(), a[40:62].copy())
+    def move(n: int, left=None, right=None) -> Iterator[np.ndarray]:
+        """Reference points of the hands to ``left``/``right`` (None: hold) in n steps."""
+        p0 = a[0:3].copy(), a[9:12].copy()
         for i in range(1, n + 1):
-            f = i / n
             for k, target in ((0, left), (1, right)):
                 if target is not None:
-                    a[9 * k : 9 * k + 3] = p0[k] + (target + offset[k] - p0[k]) * f
-            for k, q in ((0, left_q), (1, right_q)):
-                if q is not None:
-                    a[18 + 22 * k : 40 + 22 * k] = q0[k] + (q - q0[k]) * f
+                    a[9 * k : 9 * k + 3] = p0[k] + (target + offset[k] - p0[k]) * i / n
             yield a.copy()
 
     yield from move(10)  # the grip settles on B
-    offset = [d.site_xpos[ee[k]] - refs[k]() for k in (0, 1)]
+    offset = [d.site_xpos[ee[k]] - refs[k]() for k in (0, 1)]  # EE minus reference point
     # the left fingertips come down on A; then B's tip is brought over A's -y end and down
     # on it
     yield from move(approach_steps, left=stop + [0.0, 0.0, 0.01])
