@@ -114,6 +114,16 @@ def robot_normal_forces(
     return out
 
 
+def geom_sets_touch(data: mujoco.MjData, first: np.ndarray, second: np.ndarray) -> bool:
+    """Some active contact is between a geom of ``first`` and one of ``second`` ((ngeom,)
+    bool masks)."""
+    n = data.ncon
+    if n == 0:
+        return False
+    g = data.contact.geom[:n]
+    return bool(np.any((first[g[:, 0]] & second[g[:, 1]]) | (first[g[:, 1]] & second[g[:, 0]])))
+
+
 def set_free_pose(data: mujoco.MjData, qadr: int, pos: np.ndarray, rot: np.ndarray) -> None:
     """Put a free joint (qpos address ``qadr``) at world position ``pos``, rotation ``rot``."""
     quat = np.zeros(4)

@@ -35,7 +35,7 @@ import numpy as np
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, set_free_pose
+from haco_bench.tasks.base import Task, TaskStatus, geom_sets_touch, set_free_pose
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 CARD_BITS = 8 | 16  # contype bits of the cards (one each), above the scene's 1, 2, 4
@@ -267,22 +267,15 @@ class InsertCard(Task):
         offset = float(abs(axis[0] * m[1] - axis[1] * m[0]))
         return {"inserted": overlap, "yaw_deg": yaw, "offset_m": offset}
 
-    def _touching(self, data, first: np.ndarray, second: np.ndarray) -> bool:
-        n = data.ncon
-        if n == 0:
-            return False
-        g = data.contact.geom[:n]
-        return bool(np.any((first[g[:, 0]] & second[g[:, 1]]) | (first[g[:, 1]] & second[g[:, 0]])))
-
     def evaluate(self, model, data) -> TaskStatus:
         lim = self.spec.limits
         crease = max(self.a.crease_deg(model, data), self.b.crease_deg(model, data))
         geo = self.geometry(data)
         moved = float(np.linalg.norm((self._mid(*self.a.ends(data)) - self._a_start)[:2]))
         low = min(data.xpos[self.a.strips, 2].min(), data.xpos[self.b.strips, 2].min())
-        left_b = self._touching(data, self.left_geom, self.b_geom)
-        right_b = self._touching(data, self.right_geom, self.b_geom)
-        on_a = self._touching(data, self.a_geom, self.b_geom)
+        left_b = geom_sets_touch(data, self.left_geom, self.b_geom)
+        right_b = geom_sets_touch(data, self.right_geom, self.b_geom)
+        on_a = geom_sets_touch(data, self.a_geom, self.b_geom)
         self._loose = 0 if left_b or right_b else self._loose + 1
         loose_s = self._loose / self.spec.control_hz
         failure = None
@@ -301,7 +294,8 @@ class InsertCard(Task):
         return TaskStatus(success, failure, progress, terms)
 
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Left: fingertips 3 cm over A's held point; right: 3 cm over B's pushed point."""
+        """Left: the ring pad 4 cm over its place on A; right: card B's tip, in the grip,
+        just short of A and over it (`haco_bench.expert.inserting.start_poses`)."""
         from haco_bench.expert.inserting import start_poses
 
         return start_poses(self)

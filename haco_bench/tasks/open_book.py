@@ -41,7 +41,13 @@ import numpy as np
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces
+from haco_bench.tasks.base import (
+    Task,
+    TaskStatus,
+    geom_sets_touch,
+    robot_geoms,
+    robot_normal_forces,
+)
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _GAP = 0.0001  # between neighbouring plates at rest, m (no contacts until pressed)
@@ -269,14 +275,9 @@ class OpenBook(Task):
 
     def left_holds(self, data, plates: np.ndarray) -> bool:
         """The left hand touches one of ``plates`` (indices into the plate list)."""
-        n = data.ncon
-        if n == 0 or len(plates) == 0:
+        if len(plates) == 0:
             return False
-        g = data.contact.geom[:n]
-        on = np.isin(self.plate_index[g], plates)
-        return bool(
-            np.any((on[:, 0] & self.left_geom[g[:, 1]]) | (on[:, 1] & self.left_geom[g[:, 0]]))
-        )
+        return geom_sets_touch(data, np.isin(self.plate_index, plates), self.left_geom)
 
     def evaluate(self, model, data) -> TaskStatus:
         lim, ph = self.spec.limits, self.physics
