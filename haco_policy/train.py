@@ -11,6 +11,9 @@ warmup and cosine decay, gradient clipping, optional EMA of the weights; every
 
 ``resume=True`` continues from ``train_state.pt`` to ``steps`` total steps with the saved
 config, optimizer and RNG states, so a resumed run computes what an uninterrupted one does.
+``init=DIR`` starts a new run from a checkpoint's weights and config (fine-tuning: fresh
+optimizer, warmup and schedule); ``decision_weight`` oversamples the windows where the
+operator changes its hand targets (``TrainingWindows``).
 All randomness comes from ``seed``: a numpy generator picks the windows, a torch generator
 draws flow times, noise and RTC prefixes.
 """
@@ -65,12 +68,16 @@ def train(
     ema: float | None = None,
     checkpoint_every: int = 1000,
     progress: bool = True,
+    init: str | Path | None = None,
+    decision_weight: float = 1.0,
 ) -> Path:
     """Train on ``dataset`` into ``out``; returns ``out`` (a loadable checkpoint directory).
 
     ``config``: a full ``HacoConfig``, or a dict of overrides on the default config whose
     cameras, history, deformation size and instructions come from the dataset. ``warmup``
     is the fraction of ``steps`` with a linear LR ramp; ``ema`` a decay such as 0.999.
+    ``init``: a checkpoint directory whose weights and config the run starts from
+    (``config`` must then be left out).
     """
     for name, value in (
         ("steps", steps),
@@ -81,6 +88,8 @@ def train(
             raise TrainError(f"{name} must be a positive integer, got {value!r}")
     if ema is not None and not 0.0 < ema < 1.0:
         raise TrainError(f"ema must be a decay in (0, 1) or None, got {ema!r}")
+    if not (isinstance(decision_weight, int | float) and decision_weight >= 1.0):
+        raise TrainError(f"decision_weight must be a number >= 1, got {decision_weight!r}")
     dev = resolve_device(device)
     out = Path(out)
     ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
@@ -93,17 +102,26 @@ def train(
             raise TrainError(
                 f"resume: the config differs from the one {state_path} was trained with; drop config="
             )
+        if float(saved.get("decision_weight", 1.0)) != decision_weight:
+            raise TrainError(
+                f"resume: {state_path} was trained with decision_weight {saved.get('decision_weight', 1.0)}, not {decision_weight}"
+            )
     else:
         if (out / checkpoint.CONFIG_FILE).exists() or state_path.exists():
             raise TrainError(
                 f"{out} already holds a training run: pass resume=True or choose another out"
             )
         cfg = resolve_config(config, ds)
-    check_dataset(cfg, ds)
+    start_weights = None
+    if init is not None and saved is None:
+        if config:
+            raise TrainError("init: the run takes the checkpoint's config; drop config=")
+        start_weights, cfg = init_weights(init)
+    check_dataset(cfg, ds, decisions=decision_weight > 1.0)
     out.mkdir(parents=True, exist_ok=True)
 
     # data: every episode decoded once; the stats go into the checkpoint
-    windows = TrainingWindows(ds, cfg, progress=progress)
+    windows = TrainingWindows(ds, cfg, progress=progress, decision_weight=decision_weight)
     if saved is not None and saved["frames"] != len(windows):
         raise TrainError(
             f"resume: {state_path} was trained on {saved['frames']} frames, the dataset has {len(windows)}"
@@ -112,6 +130,8 @@ def train(
     # model, optimizer, EMA; weight decay on matrices only (not norms, biases, gates)
     torch.manual_seed(seed)
     model = HacoModel(cfg).to(dev)
+    if start_weights is not None:
+        model.load_state_dict(start_weights)
     decay = [p for p in model.parameters() if p.dim() >= 2]
     no_decay = [p for p in model.parameters() if p.dim() < 2]
     opt = torch.optim.AdamW(
@@ -138,7 +158,11 @@ def train(
     warmup_steps = max(1, round(warmup * steps))
     run = {"steps": steps, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
            "warmup": warmup, "grad_clip": grad_clip, "seed": seed, "ema": ema,
-           "dataset": str(ds.root), "frames": len(windows)}  # fmt: skip
+           "dataset": str(ds.root), "frames": len(windows), "decision_weight": decision_weight,
+           "decision_share": round(windows.decision_share, 4),
+           "init": str(init) if init is not None else None}  # fmt: skip
+    if saved is not None and saved.get("init") is not None:
+        run["init"] = saved["init"]
     model.train()
     bar = tqdm(total=steps, initial=start, desc="train", disable=not progress, dynamic_ncols=True)
     smooth, t0 = None, time.perf_counter()
@@ -164,6 +188,7 @@ def train(
                 "model": model.state_dict(), "optimizer": opt.state_dict(),
                 "ema": ema_model.state_dict() if ema_model is not None else None,
                 "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
+                "decision_weight": decision_weight, "init": run["init"],
             }  # fmt: skip
             save_state(state_path, state)
             extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run,
@@ -187,6 +212,17 @@ def lr_factor(step: int, steps: int, warmup_steps: int) -> float:
 def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
     for e, p in zip(ema_model.parameters(), model.parameters(), strict=True):
         e.lerp_(p, 1.0 - decay)
+
+
+def init_weights(directory: str | Path) -> tuple[dict[str, torch.Tensor], HacoConfig]:
+    """(state dict, config) of the checkpoint in ``directory``; TrainError if it does not load."""
+    from haco_policy.api import PolicyLoadError
+
+    try:
+        policy = checkpoint.load(directory)
+    except PolicyLoadError as err:
+        raise TrainError(f"init: {err}") from None
+    return policy.model.state_dict(), policy.config
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
@@ -230,13 +266,15 @@ def resolve_config(config: HacoConfig | Mapping[str, Any] | None, ds: Dataset) -
         raise TrainError(f"bad HACo config: {err}") from None
 
 
-def check_dataset(cfg: HacoConfig, ds: Dataset) -> None:
-    """The dataset has what the config reads: views, shapes, next state, target."""
+def check_dataset(cfg: HacoConfig, ds: Dataset, decisions: bool = False) -> None:
+    """The dataset has what the config reads: views, shapes, next state, target (and the
+    nominal action when decision windows are oversampled)."""
     feats = ds.features
     need = [feature_key(f"images/{c}") for c in cfg.views]
     need += [feature_key(k) for k in ("state", "tactile/wrench", "tactile/deform", "torque")]
     need += [feature_key(k) for k in ("masks/tactile", "masks/torque")]
     need += ["observation.state_next", "action", cfg.target_key]
+    need += ["action.nominal"] if decisions else []
     missing = [k for k in need if k not in feats]
     if missing:
         raise TrainError(
@@ -284,6 +322,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ema", type=float, default=None, help="EMA decay of the weights, e.g. 0.999")
     p.add_argument("--checkpoint-every", type=int, default=1000)
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument(
+        "--init",
+        default=None,
+        metavar="CHECKPOINT",
+        help="start from this checkpoint's weights and config (fine-tuning)",
+    )
+    p.add_argument(
+        "--decision-weight",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="draw windows where the operator changes its hand targets K times as often",
+    )
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -296,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.dataset, args.out, config=parse_config(args.config), steps=args.steps,
             batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device,
             resume=args.resume, ema=args.ema, checkpoint_every=args.checkpoint_every,
-            progress=not args.no_progress,
+            progress=not args.no_progress, init=args.init, decision_weight=args.decision_weight,
         )  # fmt: skip
     except HacoError as err:
         print(f"haco-bench train: {err}", file=sys.stderr)

@@ -15,6 +15,7 @@ from haco_bench.collect import collect
 from haco_bench.data import load_dataset
 from haco_policy import PolicyLoadError
 from haco_policy.haco import HacoPolicy, load, read_config
+from haco_policy.haco.windows import TrainingWindows, decision_windows
 from haco_policy.train import TrainError, main, train
 
 torch.set_num_threads(1)
@@ -248,3 +249,60 @@ def test_haco_bench_evaluate_runs_a_checkpoint(run, tmp_path):
     ]  # noqa: E731
     assert [e["error"] for e in rows(a)] == [None, None] and rows(a) == rows(b)
     assert a["settings"]["images"] is True and a["policy"]["checksum"].startswith("sha256:")
+
+
+def test_decision_windows_mark_chunks_holding_a_hand_change():
+    # two episodes of 5 frames; the hand targets change between frames 2-3 and 7-8
+    change = np.zeros(10, bool)
+    change[[2, 7]] = True
+    end = np.repeat([5, 10], 5)
+    got = decision_windows(change, end, horizon=3)
+    # window t holds frames t..t+2 of its episode: a change at s needs s and s+1 in it
+    assert got.tolist() == [False, True, True, False, False, False, True, True, False, False]
+    assert decision_windows(change, end, horizon=1).sum() == 0
+
+
+def test_decision_weight_oversamples_decision_windows(dataset):
+    from haco_policy.haco.config import HacoConfig
+
+    cfg = HacoConfig.from_dict(
+        {
+            **TINY,
+            "cameras": [],
+            "horizon": 4,
+            "rtc_max_prefix": 2,
+            "rtc_prefix": 2,
+            "execute_steps": 2,
+        }
+    )
+    plain = TrainingWindows(dataset, cfg)
+    weighted = TrainingWindows(dataset, cfg, decision_weight=4.0)
+    share = weighted.decision.mean()
+    assert 0.0 < share < 1.0 and plain.decision.sum() == 0  # plain runs do not look
+    want = 4 * share / (4 * share + 1 - share)
+    assert weighted.decision_share == pytest.approx(want)
+    rng = np.random.default_rng(0)
+    frames = np.concatenate(
+        [np.searchsorted(weighted._cdf, rng.random(1000), side="right") for _ in range(4)]
+    )
+    assert weighted.decision[frames].mean() == pytest.approx(want, abs=0.03)
+    with pytest.raises(ValueError, match="decision_weight must be >= 1"):
+        TrainingWindows(dataset, cfg, decision_weight=0.5)
+
+
+def test_init_starts_from_the_checkpoint_weights(run, dataset, tmp_path):
+    """lr 0: a run initialised from a checkpoint saves that checkpoint's weights unchanged."""
+    out = train(dataset, tmp_path / "ft", init=run, steps=2, lr=0.0, batch_size=4,
+                decision_weight=3.0, progress=False)  # fmt: skip
+    a, b = load(run), load(out)
+    assert a.config == b.config
+    sa, sb = a.model.state_dict(), b.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    extra = json.loads((out / "config.json").read_text())["extra"]["train"]
+    assert extra["init"] == str(run) and extra["decision_weight"] == 3.0
+    with pytest.raises(TrainError, match="takes the checkpoint's config"):
+        train(dataset, tmp_path / "ft2", init=run, config=TINY, steps=1, progress=False)
+    with pytest.raises(TrainError, match="init: checkpoint .* is not a directory"):
+        train(dataset, tmp_path / "ft3", init=tmp_path / "nope", steps=1, progress=False)
+    with pytest.raises(TrainError, match="resume: .* decision_weight 3.0, not 1.0"):
+        train(dataset, out, steps=3, resume=True, progress=False)

@@ -6,6 +6,13 @@ False there (the loss skips those steps). Targets are Y = [A; Δq_ci] z-scored, 
 config's ``target_key`` and Δq_ci = A_hand - q_next_hand (``inputs.compliant_intent``).
 Images stay uint8, area-resized once to ``config.image_size`` (100 episodes of 3 × 64²
 views are ≈2.5 GB); state and haptics are normalised once, so a batch is a gather.
+
+Windows are drawn uniformly over frames, or with ``decision_weight`` K > 1 the
+*decision windows* are drawn K times as often: those whose chunk contains a change of
+the operator's nominal hand targets (``action.nominal``), i.e. a grasp, a release or a
+regrasp. Such switches are rare (in UnscrewCap the right hand keeps one pose through
+every press-and-turn cycle and changes it only to lift the cap off, once per episode),
+yet every episode's outcome turns on them.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from tqdm import tqdm
 from haco_bench.data import Dataset, feature_key
 from haco_policy.haco.config import INTENT_DIM, HacoConfig
 from haco_policy.haco.inputs import (
+    HAND_ACTION,
     OBS_KEYS,
     compliant_intent,
     instruction_ids,
@@ -25,13 +33,23 @@ from haco_policy.haco.inputs import (
 )
 from haco_policy.haco.normalize import Normalizer, compute_stats
 
+HAND_EPS = 1e-6  # rad: nominal hand targets closer than this are the same pose
+
 
 class TrainingWindows:
     """``sample(batch_size, rng, device)`` -> a model batch; ``stats`` for the checkpoint."""
 
-    def __init__(self, dataset: Dataset, config: HacoConfig, progress: bool = False) -> None:
+    def __init__(
+        self,
+        dataset: Dataset,
+        config: HacoConfig,
+        progress: bool = False,
+        decision_weight: float = 1.0,
+    ) -> None:
         if dataset.num_episodes == 0:
             raise ValueError(f"dataset {dataset.root} has no episodes to train on")
+        if not decision_weight >= 1.0:
+            raise ValueError(f"decision_weight must be >= 1, got {decision_weight!r}")
         self.config = config
         total = len(dataset)
         feats = dataset.features
@@ -42,6 +60,7 @@ class TrainingWindows:
         arrays["target"] = np.zeros(shape(config.target_key), np.float32)
         arrays["intent"] = np.zeros((total, INTENT_DIM), np.float32)
         arrays["task"] = np.zeros(total, np.int64)
+        hand_change = np.zeros(total, bool)  # the nominal hand targets change after frame t
         views = [feature_key(f"images/{c}") for c in config.views]
         if views:
             s = config.image_size
@@ -57,6 +76,11 @@ class TrainingWindows:
             arrays["target"][rows] = ep[config.target_key]
             arrays["intent"][rows] = compliant_intent(ep["action"], ep["observation.state_next"])
             arrays["task"][rows] = [task_ids[t] for t in ep["task"]]
+            if decision_weight > 1.0:
+                hand = ep["action.nominal"][:, HAND_ACTION]
+                hand_change[rows.start : rows.stop - 1] = (
+                    np.abs(np.diff(hand, axis=0)).max(axis=1) > HAND_EPS
+                )
             for j, v in enumerate(views):
                 arrays["images"][rows, j] = resize_views(ep[v], config.image_size)
             start = rows.stop
@@ -72,6 +96,12 @@ class TrainingWindows:
         self.images = arrays.get("images")  # (N, V, S, S, 3) uint8 or None
         words = np.stack([instruction_ids(t, config.vocab_buckets) for t in dataset.tasks])
         self.instruction = words[arrays["task"]]  # (N, W)
+        self.decision = decision_windows(hand_change, self.end, config.horizon)
+        self.decision_weight = float(decision_weight)
+        self._cdf = None  # cumulative sampling distribution, None: uniform
+        if decision_weight > 1.0 and self.decision.any():
+            w = np.where(self.decision, self.decision_weight, 1.0)
+            self._cdf = np.cumsum(w) / w.sum()
 
     def __len__(self) -> int:
         return self.frames
@@ -94,5 +124,30 @@ class TrainingWindows:
     def sample(
         self, batch_size: int, rng: np.random.Generator, device: str | torch.device = "cpu"
     ) -> dict[str, torch.Tensor]:
-        """A batch of windows at frames drawn uniformly from every episode."""
-        return self.batch(rng.integers(0, self.frames, batch_size), device)
+        """A batch of windows at frames drawn from every episode: uniformly, or with the
+        decision windows ``decision_weight`` times as likely."""
+        if self._cdf is None:
+            frames = rng.integers(0, self.frames, batch_size)
+        else:
+            frames = np.searchsorted(self._cdf, rng.random(batch_size), side="right")
+            frames = np.minimum(frames, self.frames - 1)
+        return self.batch(frames, device)
+
+    @property
+    def decision_share(self) -> float:
+        """The fraction of sampled windows that are decision windows."""
+        if self._cdf is None:
+            return float(self.decision.mean())
+        w = np.where(self.decision, self.decision_weight, 1.0)
+        return float(w[self.decision].sum() / w.sum())
+
+
+def decision_windows(hand_change: np.ndarray, end: np.ndarray, horizon: int) -> np.ndarray:
+    """(N,) bool: the window at frame t holds a hand-target change, i.e. ``hand_change[s]``
+    (the targets of frames s and s + 1 differ) for some s in t .. t + H - 2 inside t's
+    episode (``end`` is each frame's exclusive episode end)."""
+    n = len(hand_change)
+    t = np.arange(n)
+    last = np.minimum(t + horizon - 1, end - 1)  # a change needs frames s and s + 1 in the window
+    counts = np.r_[0, np.cumsum(hand_change)]
+    return counts[last] - counts[t] > 0
