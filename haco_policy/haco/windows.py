@@ -98,10 +98,13 @@ class TrainingWindows:
         self.instruction = words[arrays["task"]]  # (N, W)
         self.decision = decision_windows(hand_change, self.end, config.horizon)
         self.decision_weight = float(decision_weight)
+        # the fraction of sampled windows that are decision windows
+        self.decision_share = float(self.decision.mean())
         self._cdf = None  # cumulative sampling distribution, None: uniform
         if decision_weight > 1.0 and self.decision.any():
             w = np.where(self.decision, self.decision_weight, 1.0)
             self._cdf = np.cumsum(w) / w.sum()
+            self.decision_share = float(w[self.decision].sum() / w.sum())
 
     def __len__(self) -> int:
         return self.frames
@@ -132,14 +135,6 @@ class TrainingWindows:
             frames = np.searchsorted(self._cdf, rng.random(batch_size), side="right")
             frames = np.minimum(frames, self.frames - 1)
         return self.batch(frames, device)
-
-    @property
-    def decision_share(self) -> float:
-        """The fraction of sampled windows that are decision windows."""
-        if self._cdf is None:
-            return float(self.decision.mean())
-        w = np.where(self.decision, self.decision_weight, 1.0)
-        return float(w[self.decision].sum() / w.sum())
 
 
 def decision_windows(hand_change: np.ndarray, end: np.ndarray, horizon: int) -> np.ndarray:
