@@ -306,3 +306,97 @@ def test_init_starts_from_the_checkpoint_weights(run, dataset, tmp_path):
         train(dataset, tmp_path / "ft3", init=tmp_path / "nope", steps=1, progress=False)
     with pytest.raises(TrainError, match="resume: .* decision_weight 3.0, not 1.0"):
         train(dataset, out, steps=3, resume=True, progress=False)
+
+
+def test_offset_moments_match_a_direct_count():
+    from haco_policy.haco.windows import offset_moments
+
+    rng = np.random.default_rng(0)
+    target, ref = rng.normal(size=(7, 2)), rng.normal(size=(7, 2))
+    end = np.array([3, 3, 3, 7, 7, 7, 7])
+    diffs = [target[t + k] - ref[t] for t in range(7) for k in range(4) if t + k < end[t]]
+    mean, std = offset_moments(target, ref, end, horizon=4)
+    np.testing.assert_allclose(mean, np.mean(diffs, 0), atol=1e-12)
+    np.testing.assert_allclose(std, np.std(diffs, 0), atol=1e-12)
+
+
+def test_ee_position_indices_of_the_state():
+    """EE_POS_STATE picks the EE sites' world positions out of the state, the frame the
+    action's ARM_POS targets are given in."""
+    import gymnasium as gym
+
+    from haco_policy.haco.inputs import ARM_POS, EE_POS_STATE
+
+    env = gym.make("HACo/UnscrewCap-v0", cameras=())
+    obs, _ = env.reset(seed=0)
+    base = env.unwrapped
+    np.testing.assert_allclose(
+        obs["state"][EE_POS_STATE], base.data.site_xpos[base._ee_sites].reshape(-1), atol=1e-6
+    )
+    from haco_bench.expert.motions import hold_action
+
+    np.testing.assert_allclose(hold_action(env)[ARM_POS], obs["state"][EE_POS_STATE], atol=1e-6)
+    env.close()
+
+
+def test_relative_arm_targets_and_policy(dataset, tmp_path):
+    """relative_arm: a window's arm targets are offsets from the EE position observed at its
+    start (z-scored with the offsets' own stats), every other channel is as in the absolute
+    representation; the trained policy adds the observed positions back, fits the recorded
+    actions and reproduces a committed prefix exactly."""
+    from haco_policy.haco.config import HacoConfig
+    from haco_policy.haco.inputs import ARM_POS, EE_POS_STATE, observation_inputs
+    from haco_policy.haco.normalize import Normalizer
+    from haco_policy.train import resolve_config
+
+    cfg = resolve_config(TINY, dataset)
+    rel_cfg = HacoConfig.from_dict({"relative_arm": True}, base=cfg)
+    absolute, relative = TrainingWindows(dataset, cfg), TrainingWindows(dataset, rel_cfg)
+    frames = np.array([0, 5, 30, 45])
+    a, r = absolute.batch(frames), relative.batch(frames)
+    other = np.setdiff1d(np.arange(absolute.target.shape[1]), ARM_POS)
+    torch.testing.assert_close(a["target"][..., other], r["target"][..., other])
+    assert not torch.allclose(a["target"][..., ARM_POS], r["target"][..., ARM_POS])
+    norm = Normalizer(relative.stats)
+    actions = np.concatenate([dataset.episode(k)["action"] for k in range(2)])
+    states = np.concatenate([dataset.episode(k)["observation.state"] for k in range(2)])
+    got = norm.denormalize("action", r["target"][..., :62].numpy())[..., ARM_POS]
+    for i, t in enumerate(frames):
+        n = min(16, relative.end[t] - t)
+        want = actions[t : t + n, ARM_POS] - states[t, EE_POS_STATE]
+        np.testing.assert_allclose(got[i, :n], want, atol=1e-5)
+
+    run = train(dataset, tmp_path / "rel", config={**TINY, "relative_arm": True}, steps=300,
+                batch_size=32, lr=3e-3, seed=0, ema=0.99, progress=False)  # fmt: skip
+    policy = load(run)
+    assert policy.config.relative_arm
+    # the chunk is the network's sample with the observed EE positions added back
+    obs = frame_obs(dataset, 50)
+    torch.manual_seed(0)
+    policy.reset()
+    chunk = policy.predict_chunk(obs)
+    torch.manual_seed(0)
+    policy.reset()
+    batch = observation_inputs(obs, policy.config, policy.norm, policy.instruction, "cpu")
+    with torch.inference_mode():
+        y = policy.model.sample(batch, policy._generator, None)[0]
+    offsets = policy.norm.denormalize("action", y[:, :62]).numpy()[:, ARM_POS]
+    np.testing.assert_allclose(chunk[:, ARM_POS] - obs["state"][EE_POS_STATE], offsets, atol=1e-6)
+    # and it fits: closer to the recorded arm targets than holding the observed pose is
+    errs, hold = [], []
+    for t in (20, 50, 60):
+        chunk = policy.predict_chunk(frame_obs(dataset, t))
+        errs.append(np.abs(chunk[:8, ARM_POS] - actions[t : t + 8, ARM_POS]).mean())
+        hold.append(np.abs(actions[t : t + 8, ARM_POS] - states[t, EE_POS_STATE]).mean())
+    assert np.mean(errs) < 0.5 * np.mean(hold), (errs, hold)
+    # committed prefixes are reproduced exactly, given or carried across a replan
+    obs = frame_obs(dataset, 3)
+    prefix = actions[3:7] + 0.002
+    assert np.array_equal(policy.predict_chunk(obs, prefix=prefix)[:4], prefix)
+    torch.manual_seed(0)
+    policy.reset()
+    first = policy._chunk(frame_obs(dataset, 0), None)[1]
+    torch.manual_seed(0)
+    policy.reset()
+    acts = [policy.act(frame_obs(dataset, t)) for t in range(12)]
+    assert np.array_equal(np.stack(acts[:12]), first[:12])  # 8 executed + 4 committed

@@ -59,6 +59,10 @@ class HacoConfig:
     rtc_max_prefix: int = 12  # training prefix d ~ U{0..12}
     rtc_prefix: int = 10  # inference prefix committed from the previous chunk
     execute_steps: int = 10  # steps of each chunk executed before replanning (see policy.py)
+    # action representation: False learns the EE position targets in the world frame; True
+    # learns them as offsets from the EE position observed at the chunk's start (the other
+    # channels stay absolute), so a motion's shape does not depend on where the object is
+    relative_arm: bool = False
     # action expert (DiT)
     d_model: int = 128
     n_layers: int = 4  # blocks alternate cross-attention (even) and self-attention (odd)

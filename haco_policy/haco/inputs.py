@@ -36,6 +36,12 @@ OBS_KEYS = {
 # inside the action (left hand q, right hand q): Δq_ci = action[HAND_ACTION] - q[HAND_Q].
 HAND_Q = np.r_[C.N_ARM : C.N_ARM + C.N_HAND, 2 * C.N_ARM + C.N_HAND : 2 * (C.N_ARM + C.N_HAND)]
 HAND_ACTION = slice(SLICES["left_hand_q"].start, SLICES["right_hand_q"].stop)
+# EE position targets inside the action and the observed EE positions inside the state
+# (after q and qdot: left pos, left rot6d, right pos, right rot6d); ``relative_arm``
+# configs learn ARM_POS relative to state[EE_POS_STATE] at the chunk's start.
+ARM_POS = np.r_[SLICES["left_ee_pos"], SLICES["right_ee_pos"]]
+_EE = 4 * C.N_ARM + 4 * C.N_HAND  # q (56) + qdot (56)
+EE_POS_STATE = np.r_[_EE : _EE + 3, _EE + 9 : _EE + 12]
 MAX_WORDS = 32
 STATE_CLIP = 10.0  # |z| bound of the normalised state
 

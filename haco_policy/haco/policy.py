@@ -18,6 +18,11 @@ cameras (``config.cameras == ()``) ignores images, so it runs on envs made with
 ``cameras=()``. The instruction is not in the observation: it is ``policy.instruction``,
 by default the first task the checkpoint was trained on; set it for multi-task models.
 
+With ``config.relative_arm`` the network's EE position channels are offsets from the EE
+positions in the observation's state; ``act`` and ``predict_chunk`` add them back, and a
+committed prefix is re-expressed against the new observation before it conditions the
+next chunk.
+
 Determinism: ``reset()`` seeds the policy's own noise generator from torch's global RNG,
 so ``torch.manual_seed(s)`` before ``reset()`` fixes every chunk that follows.
 """
@@ -31,7 +36,7 @@ import numpy as np
 import torch
 
 from haco_policy.haco.config import ACTION_DIM, HacoConfig
-from haco_policy.haco.inputs import observation_inputs
+from haco_policy.haco.inputs import ARM_POS, EE_POS_STATE, observation_inputs
 from haco_policy.haco.model import HacoModel
 from haco_policy.haco.normalize import Normalizer
 from haco_policy.haco.rtc import committed_prefix
@@ -109,10 +114,21 @@ class HacoPolicy:
     ) -> tuple[torch.Tensor, np.ndarray]:
         """Sample one chunk: (normalised Y (H, y_dim), raw actions (H, 62) float32)."""
         batch = observation_inputs(obs, self.config, self.norm, self.instruction, self.device)
+        ref = None  # relative_arm: the EE positions the chunk's arm targets are offsets from
+        if self.config.relative_arm:
+            ref = np.asarray(obs["state"], np.float32)[EE_POS_STATE]
+            if prefix is not None:  # the committed actions, as offsets from this chunk's ref
+                rel = np.array(prefix[1], np.float32)
+                rel[:, ARM_POS] -= ref
+                y_p = prefix[0].clone()
+                y_p[:, :ACTION_DIM] = torch.from_numpy(self.norm.normalize("action", rel)).to(y_p)
+                prefix = (y_p, prefix[1])
         p = prefix[0][None] if prefix is not None else None
         with torch.inference_mode():
             y = self.model.sample(batch, self._generator, p)[0]
         out = self.norm.denormalize("action", y[:, :ACTION_DIM]).cpu().numpy().astype(np.float32)
+        if ref is not None:
+            out[:, ARM_POS] += ref
         if prefix is not None:  # bit-exact: the committed steps are what was committed
             out[: len(prefix[1])] = prefix[1]
         if self.config.y_dim > ACTION_DIM:

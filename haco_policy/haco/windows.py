@@ -7,6 +7,11 @@ config's ``target_key`` and Δq_ci = A_hand - q_next_hand (``inputs.compliant_in
 Images stay uint8, area-resized once to ``config.image_size`` (100 episodes of 3 × 64²
 views are ≈2.5 GB); state and haptics are normalised once, so a batch is a gather.
 
+With ``config.relative_arm`` the EE position targets of a window are offsets from the EE
+positions in the state at its first frame, z-scored with the stats of those offsets
+(``offset_moments``); the stored targets hold the absolute positions under those stats and
+``batch`` subtracts the window start's reference, so a batch is still one gather.
+
 Windows are drawn uniformly over frames, or with ``decision_weight`` K > 1 the
 *decision windows* are drawn K times as often: those whose chunk contains a change of
 the operator's nominal hand targets (``action.nominal``), i.e. a grasp, a release or a
@@ -24,6 +29,8 @@ from tqdm import tqdm
 from haco_bench.data import Dataset, feature_key
 from haco_policy.haco.config import INTENT_DIM, HacoConfig
 from haco_policy.haco.inputs import (
+    ARM_POS,
+    EE_POS_STATE,
     HAND_ACTION,
     OBS_KEYS,
     compliant_intent,
@@ -31,7 +38,7 @@ from haco_policy.haco.inputs import (
     normalize_inputs,
     resize_views,
 )
-from haco_policy.haco.normalize import Normalizer, compute_stats
+from haco_policy.haco.normalize import STD_FLOOR, Normalizer, compute_stats
 
 HAND_EPS = 1e-6  # rad: nominal hand targets closer than this are the same pose
 
@@ -87,8 +94,17 @@ class TrainingWindows:
             self.end[rows] = start
         self.frames = start
         self.stats = compute_stats({**arrays, "action": arrays["target"]})
+        self.ref = None  # relative_arm: observed EE positions / their target std, (N, 6)
+        if config.relative_arm:
+            ref = arrays["state"][:, EE_POS_STATE].copy()  # before the state is normalised
+            mean, std = offset_moments(arrays["target"][:, ARM_POS], ref, self.end, config.horizon)
+            self.stats["action.mean"][ARM_POS] = mean
+            self.stats["action.std"][ARM_POS] = np.maximum(std, STD_FLOOR["action"])
+            self.ref = (ref / self.stats["action.std"][ARM_POS]).astype(np.float32)
         norm = Normalizer(self.stats)
         self.inputs = normalize_inputs(arrays, norm, inplace=True)
+        # with relative_arm the arm channels hold (A - mean) / std of the offset stats here;
+        # batch() subtracts the window start's ref to make them z-scored offsets
         y = [norm.normalize("action", arrays["target"])]
         if config.use_cis:
             y.append(norm.normalize("intent", arrays["intent"]))
@@ -122,6 +138,8 @@ class TrainingWindows:
         if self.images is not None:
             out["images"] = self.images[frames]
         out["target"], out["valid"] = self.target[steps], valid
+        if self.ref is not None:
+            out["target"][..., ARM_POS] -= self.ref[frames][:, None]
         return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in out.items()}
 
     def sample(
@@ -135,6 +153,24 @@ class TrainingWindows:
             frames = np.searchsorted(self._cdf, rng.random(batch_size), side="right")
             frames = np.minimum(frames, self.frames - 1)
         return self.batch(frames, device)
+
+
+def offset_moments(
+    target: np.ndarray, ref: np.ndarray, end: np.ndarray, horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (C,) of ``target[t + k] - ref[t]`` over every frame t and chunk step
+    k < ``horizon`` inside t's episode: the stats of a chunk's targets taken relative to
+    a reference observed at its start (``relative_arm``). ``target``, ``ref``: (N, C)."""
+    t = np.arange(len(target))
+    s0, s1, s2 = 0, np.zeros(target.shape[1]), np.zeros(target.shape[1])
+    for k in range(horizon):
+        inside = t + k < end
+        x = (target[t[inside] + k] - ref[inside]).astype(np.float64)
+        s0 += len(x)
+        s1 += x.sum(0)
+        s2 += (x * x).sum(0)
+    mean = s1 / max(s0, 1)
+    return mean, np.sqrt(np.maximum(s2 / max(s0, 1) - mean**2, 0.0))
 
 
 def decision_windows(hand_change: np.ndarray, end: np.ndarray, horizon: int) -> np.ndarray:
