@@ -28,7 +28,7 @@ STAT_NAMES = tuple(f"{name}.{s}" for name in STD_FLOOR for s in ("mean", "std"))
 Stats = dict[str, np.ndarray]
 
 
-def _moments(
+def moments(
     x: np.ndarray, weight: np.ndarray | None = None, chunk: int = 2048
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std of the last axis's channels of x (N, ..., C) over every other axis,
@@ -53,11 +53,11 @@ def compute_stats(arrays: Mapping[str, np.ndarray]) -> Stats:
     ``wrench`` (N, 10, L, 6), ``deform`` (N, 10, R, R), ``torque`` (N, L, 44) and the masks
     ``mask_tactile`` (N, 10), ``mask_torque`` (N, 44)."""
     pads = arrays["mask_tactile"][:, :, None, None]  # (N, 10, 1, 1)
-    out = {name: _moments(arrays[name]) for name in ("state", "action", "intent")}
-    out["wrench"] = _moments(arrays["wrench"], pads)
+    out = {name: moments(arrays[name]) for name in ("state", "action", "intent")}
+    out["wrench"] = moments(arrays["wrench"], pads)
     deform = arrays["deform"]
-    out["deform"] = _moments(deform.reshape(*deform.shape[:2], -1, 1), pads)  # one scalar
-    out["torque"] = _moments(arrays["torque"], arrays["mask_torque"][:, None, :])
+    out["deform"] = moments(deform.reshape(*deform.shape[:2], -1, 1), pads)  # one scalar
+    out["torque"] = moments(arrays["torque"], arrays["mask_torque"][:, None, :])
     stats: Stats = {}
     for name, (mean, std) in out.items():
         stats[f"{name}.mean"] = np.asarray(mean, np.float32).reshape(-1)

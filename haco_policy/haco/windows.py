@@ -38,7 +38,7 @@ from haco_policy.haco.inputs import (
     normalize_inputs,
     resize_views,
 )
-from haco_policy.haco.normalize import STD_FLOOR, Normalizer, compute_stats
+from haco_policy.haco.normalize import STD_FLOOR, Normalizer, compute_stats, moments
 
 HAND_EPS = 1e-6  # rad: nominal hand targets closer than this are the same pose
 
@@ -161,16 +161,11 @@ def offset_moments(
     """Mean and std (C,) of ``target[t + k] - ref[t]`` over every frame t and chunk step
     k < ``horizon`` inside t's episode: the stats of a chunk's targets taken relative to
     a reference observed at its start (``relative_arm``). ``target``, ``ref``: (N, C)."""
-    t = np.arange(len(target))
-    s0, s1, s2 = 0, np.zeros(target.shape[1]), np.zeros(target.shape[1])
-    for k in range(horizon):
-        inside = t + k < end
-        x = (target[t[inside] + k] - ref[inside]).astype(np.float64)
-        s0 += len(x)
-        s1 += x.sum(0)
-        s2 += (x * x).sum(0)
-    mean = s1 / max(s0, 1)
-    return mean, np.sqrt(np.maximum(s2 / max(s0, 1) - mean**2, 0.0))
+    t = np.arange(len(target))[:, None]
+    steps = t + np.arange(horizon)
+    inside = steps < end[:, None]
+    offsets = target[np.minimum(steps, end[:, None] - 1)] - ref[:, None]  # (N, H, C)
+    return moments(offsets, inside[..., None])
 
 
 def decision_windows(hand_change: np.ndarray, end: np.ndarray, horizon: int) -> np.ndarray:
