@@ -126,6 +126,31 @@ def test_fingertips_turn_cap_by_friction_until_thread_releases():
     env.close()
 
 
+def test_press_turn_ends_with_a_free_sweep_that_shows_the_release():
+    """After the thread runs out, cap_press_turn turns the loose cap one more full sweep
+    before it stops: the cue a policy learns the lift from. The cap has dropped onto the
+    neck, so the pressing hand sits lower than in the threaded sweeps."""
+    env = HACoEnv(task="unscrew_cap", cameras=())
+    env.reset(seed=1)
+    t, d, ee = env.task, env.data, env._ee_sites[1]
+    z, threaded, pressed = [], [], []
+    for action in cap_press_turn(env):
+        _, _, terminated, _, info = env.step(action)
+        assert not terminated, info["failure"]
+        z.append(d.site_xpos[ee, 2])
+        threaded.append(t.threaded(d))
+        pressed.append(info["fingertip_force"][6:8].sum() > 1.0)  # right index + middle
+    z, threaded, pressed = np.array(z), np.array(threaded), np.array(pressed)
+    sweep = round(3.0 / (2.0 * env.dt))  # the default sweep_rad / speed_rad_s, in steps
+    last = slice(len(z) - sweep, None)
+    assert not threaded[last].any() and pressed[last].mean() > 0.8
+    before = pressed & threaded
+    before[: np.flatnonzero(before)[-1] - sweep] = False  # the last threaded sweep
+    drop = np.median(z[before]) - np.median(z[last][pressed[last]])
+    assert drop > 0.002  # the cap sits ~4 mm lower once the thread has run out
+    env.close()
+
+
 def test_success_is_reachable_by_contact_alone():
     """Press-and-turn until the thread runs out, then a scissor grasp between the index
     and middle fingertips lifts the cap 3 cm clear of the neck: success, no failure."""

@@ -113,8 +113,16 @@ def cap_press_turn(
     """Actions (62,) that unscrew the cap by press-and-turn regrasp cycles.
 
     Each cycle: press `depth_m` below the cap top, turn `sweep_rad` counter-clockwise
-    (unscrewing), lift by `clearance_m`, turn back, re-centre on the cap. Stops after
-    `cycles` or once the thread has run out. The left hand holds its start pose.
+    (unscrewing), lift by `clearance_m`, turn back, re-centre on the cap. The left hand
+    holds its start pose.
+
+    It stops after `cycles` sweeps, or after the first sweep that began with the thread
+    already run out: the way a person turns until the cap spins loose before lifting it.
+    That last, free sweep makes the release perceptible to a policy that learns from
+    these demonstrations. The cap has dropped onto the neck (about 4 mm), so the
+    pressing hand sits lower, and the index pad goes slack. Stopping at the sweep in
+    which the thread runs out would leave no cue: it often runs out in the sweep's last
+    steps, and that sweep looks like the ones before it.
     """
     base = env.unwrapped
     task, d = base.task, base.data
@@ -144,8 +152,9 @@ def cap_press_turn(
     yield from move(20, 0.0, 0.03)
     yield from move(6, 0.0, -depth_m)
     for _ in range(cycles):
+        free = not task.threaded(d)
         yield from move(n_turn, sweep_rad, -depth_m)
-        if not task.threaded(d):
+        if free:
             return
         yield from move(4, sweep_rad, clearance_m)
         state["top"] = d.xpos[task.cap] + [0.0, 0.0, 0.004]  # follow the rising cap
