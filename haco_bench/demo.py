@@ -1,6 +1,6 @@
 """`haco-bench demo` (what `make demo` runs): the bundled HACo policy evaluated on UnscrewCap.
 
-It evaluates ``assets/policies/haco-unscrew-cap`` (trained on 100 expert episodes; see
+It evaluates ``assets/policies/haco-unscrew-cap`` (trained on expert episodes in two stages; see
 that directory's README) with `haco_bench.eval.evaluate` on the first ``episodes`` eval
 seeds of HACo/UnscrewCap-v0 (never trained on), cameras on, and writes into ``out``:
 ``scene.png`` (the three views at reset), ``result.json`` (the evaluation result), a video
