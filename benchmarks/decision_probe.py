@@ -18,9 +18,12 @@ import argparse
 import numpy as np
 import torch
 
+from haco_bench.control.actions import SLICES
 from haco_bench.data import codec, load_dataset
+from haco_policy.haco.windows import HAND_EPS
 
 PRESS_Z = 1.05  # right EE target z (m) below which the nominal command presses the cap
+RIGHT_Z = SLICES["right_ee_pos"].start + 2  # the right EE's z target inside the action
 
 
 def sweep_end_frames(root: str, episodes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -30,9 +33,10 @@ def sweep_end_frames(root: str, episodes: int) -> tuple[np.ndarray, np.ndarray, 
     for k in range(min(episodes, ds.num_episodes)):
         ep = ds.episode(k)
         nominal = ep["action.nominal"]
-        change = np.flatnonzero(np.abs(np.diff(nominal[:, 40:62], axis=0)).max(1) > 1e-6)
+        hand = nominal[:, SLICES["right_hand_q"]]
+        change = np.flatnonzero(np.abs(np.diff(hand, axis=0)).max(1) > HAND_EPS)
         lift = int(change[change > 60][0]) + 1  # the first right-hand change after the start
-        low = nominal[:lift, 11] < PRESS_Z
+        low = nominal[:lift, RIGHT_Z] < PRESS_Z
         low[:20] = False
         ends = [t for t in range(1, lift) if low[t - 1] and not low[t]]
         ends += [lift] if low[lift - 1] else []
