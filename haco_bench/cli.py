@@ -49,6 +49,8 @@ def _collect(args: argparse.Namespace) -> int:
     command += ["--keep-failures"] * args.keep_failures + ["--no-images"] * args.no_images
     command += ["--image-size", str(args.image_size)]
     command += [] if args.max_steps is None else ["--max-steps", str(args.max_steps)]
+    noise = args.action_noise
+    command += [] if noise is None else ["--action-noise", *map(str, noise)]
     try:
         res = collect(
             args.task,
@@ -60,6 +62,7 @@ def _collect(args: argparse.Namespace) -> int:
             images=not args.no_images,
             image_size=args.image_size,
             max_steps=args.max_steps,
+            noise=noise,
             progress=not args.no_progress,
             command=command,
         )
@@ -93,6 +96,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     command += [] if args.backend == "process" else ["--backend", args.backend]
     command += [] if args.images is None else ["--images" if args.images else "--no-images"]
     command += [] if args.max_steps is None else ["--max-steps", str(args.max_steps)]
+    noise = args.action_noise
+    command += [] if noise is None else ["--action-noise", *map(str, noise)]
     command += [] if args.name is None else ["--name", args.name]
     try:
         result = evaluate(
@@ -178,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--image-size", type=int, default=128, help="camera image side (px)")
     p.add_argument("--max-steps", type=int, default=None,
                    help="cap on steps per episode (default: the task's max_episode_steps)")  # fmt: skip
+    p.add_argument("--action-noise", type=float, nargs=2, default=None, metavar=("ARM_M", "HAND_RAD"),
+                   help="DART-style noise on the executed commands: std of the EE positions (m) "
+                        "and hand joint targets (rad); the recorded action stays the expert's")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
     sub.add_parser(

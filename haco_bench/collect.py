@@ -40,10 +40,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from haco_bench import provenance as _provenance
 from haco_bench.data import layout
 from haco_bench.errors import CorruptDataset, HacoError, require_int
-from haco_bench.expert.recorder import MODES, TIMEOUT, env_id_of, record_episode
+from haco_bench.expert.recorder import MODES, NOISE_CORR, TIMEOUT, env_id_of, record_episode
 from haco_bench.parallel import in_order
 from haco_bench.sim import constants as C
 
@@ -139,8 +141,8 @@ def _check_out(root: Path, config: dict[str, Any]) -> list[dict[str, Any]]:
         ):
             raise CollectError(f"--out {root} exists and is not empty; choose a new directory")
         return []
-    for key, want in config.items():
-        have = state["config"].get(key)
+    for key in [*config, *(k for k in state["config"] if k not in config)]:
+        have, want = state["config"].get(key), config.get(key)
         if have != want:
             raise CollectError(
                 f"{root} was collected with {key}={have!r}, not {want!r}; rerun with the "
@@ -224,6 +226,7 @@ def collect(
     images: bool = True,
     image_size: int = 128,
     max_steps: int | None = None,
+    noise: Sequence[float] | None = None,
     progress: bool = True,
     command: Sequence[str] | None = None,
     recorder: Recorder = record_episode,
@@ -232,7 +235,9 @@ def collect(
 
     ``task`` is a task name or id (``unscrew_cap``, ``UnscrewCap-v0``); ``images=False`` records no
     camera; ``max_steps`` caps the episode length (default: the spec's
-    ``max_episode_steps``). ``recorder`` must be a picklable top-level function with
+    ``max_episode_steps``); ``noise=(arm_m, hand_rad)`` disturbs the executed commands
+    DART-style (:class:`~haco_bench.expert.recorder.ActionNoise`; the frames keep the
+    expert's own command as ``action``). ``recorder`` must be a picklable top-level function with
     :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook).
     """
     from tqdm import tqdm
@@ -247,6 +252,17 @@ def collect(
     require_int("--max-steps", max_steps, CollectError, allow_none=True)
     if mode not in MODES:
         raise CollectError(f"--mode must be one of {list(MODES)}, got {mode!r}")
+    if noise is not None:
+        try:
+            noise = [float(v) for v in noise]
+        except (TypeError, ValueError):
+            raise CollectError(
+                f"--action-noise must be two numbers ARM_M HAND_RAD, got {noise!r}"
+            ) from None
+        if len(noise) != 2 or not all(np.isfinite(v) and v >= 0 for v in noise):
+            raise CollectError(
+                f"--action-noise must be two finite numbers >= 0 (ARM_M HAND_RAD), got {noise}"
+            )
     from haco_bench.cli import _resolve_task
 
     task = _resolve_task(task)
@@ -265,6 +281,8 @@ def collect(
         "max_steps": max_steps or spec.max_episode_steps,
         "seed_start": spec.collect_seed_start,
     }
+    if noise is not None:  # absent (not null) without noise: older datasets still resume
+        config["action_noise"] = {"arm_m": noise[0], "hand_rad": noise[1], "corr": NOISE_CORR}
     _check_out(root, config)  # read-only: refuse before creating anything
     root.mkdir(parents=True, exist_ok=True)
     with _exclusive(root):
@@ -290,7 +308,15 @@ def collect(
         done_before = len(attempts)
         successes = sum(bool(a["success"]) for a in attempts)
         jobs = [
-            (task, spec.collect_seed_start + i, mode, cameras, image_size, config["max_steps"])
+            (
+                task,
+                spec.collect_seed_start + i,
+                mode,
+                cameras,
+                image_size,
+                config["max_steps"],
+                noise,
+            )
             for i in range(done_before, episodes)
         ]
         with contextlib.ExitStack() as stack:

@@ -26,18 +26,18 @@ from haco_bench.expert.recorder import record_episode
 SHORT = {"max_steps": 30, "image_size": 32, "progress": False}
 
 
-def fake_record(task, seed, mode, cameras, image_size, max_steps):
+def fake_record(task, seed, mode, cameras, image_size, max_steps, noise=None):
     """A real (short) episode, reported successful on odd seeds (spawn workers import this)."""
-    frames, meta = record_episode(task, seed, mode, cameras, image_size, max_steps)
+    frames, meta = record_episode(task, seed, mode, cameras, image_size, max_steps, noise)
     ok = seed % 2 == 1
     return frames, {**meta, "success": ok, "failure": None if ok else "timeout"}
 
 
-def broken_record(task, seed, mode, cameras, image_size, max_steps):
+def broken_record(task, seed, mode, cameras, image_size, max_steps, noise=None):
     """Fails on seed 1 (a bug or a crash inside a worker)."""
     if seed == 1:
         raise RuntimeError("worker crashed on seed 1")
-    return record_episode(task, seed, mode, cameras, image_size, max_steps)
+    return record_episode(task, seed, mode, cameras, image_size, max_steps, noise)
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -258,6 +258,48 @@ def test_bad_input_is_a_one_line_error(base, tmp_path, capsys):
         fcntl.flock(lock, fcntl.LOCK_UN)
     (foreign / STATE_PATH).write_text("{")
     assert "not valid JSON" in _error(capsys, *ok[:4], "--out", str(foreign), *short)
+    noisy = ["--action-noise", "0", "0.01"]
+    assert "action_noise=None, not {" in _error(capsys, *ok, *short, *noisy)
+    assert "two finite numbers >= 0" in _error(
+        capsys, *ok[:4], "--out", str(tmp_path / "n"), *short, "--action-noise", "0", "-1"
+    )
+    assert not (tmp_path / "n").exists()
+
+
+def test_action_noise_is_stationary_seeded_and_spares_the_orientations():
+    from haco_bench.control.actions import SLICES, action_bounds
+    from haco_bench.expert.recorder import ActionNoise
+
+    a = np.mean(action_bounds(), axis=0)  # mid-box: no clipping
+    first = lambda seed: ActionNoise(0.002, 0.03, seed)(a)  # noqa: E731
+    np.testing.assert_array_equal(first(5), first(5))
+    assert not np.array_equal(first(5), first(6))
+    noise = ActionNoise(0.002, 0.03, seed=0)
+    n = np.stack([noise(a) - a for _ in range(4000)])
+    for side in ("left", "right"):
+        assert np.all(n[:, SLICES[f"{side}_ee_rot6d"]] == 0)
+        np.testing.assert_allclose(n[:, SLICES[f"{side}_ee_pos"]].std(), 0.002, rtol=0.15)
+    lag1 = np.corrcoef(
+        n[:-1, SLICES["right_ee_pos"]].ravel(), n[1:, SLICES["right_ee_pos"]].ravel()
+    )
+    assert 0.85 < lag1[0, 1] < 0.95  # AR(1), rho = 0.9
+    with pytest.raises(ValueError, match="hand_rad must be a finite number >= 0"):
+        ActionNoise(0.0, float("nan"), seed=0)
+
+
+def test_noisy_episode_records_the_expert_command_not_the_executed_one():
+    clean, _ = record_episode("unscrew_cap", 0, "expert", (), 32, 12)
+    noisy, meta = record_episode("unscrew_cap", 0, "expert", (), 32, 12, (0.0, 0.05))
+    again, _ = record_episode("unscrew_cap", 0, "expert", (), 32, 12, (0.0, 0.05))
+    assert meta["steps"] == 12
+    # the same first observation gives the same expert command: the frame holds it, clean
+    np.testing.assert_array_equal(noisy[0]["action"], clean[0]["action"])
+    # the env executed something else: the next state differs, reproducibly
+    assert not np.array_equal(
+        noisy[0]["observation.state_next"], clean[0]["observation.state_next"]
+    )
+    for a, b in zip(noisy, again, strict=True):
+        np.testing.assert_array_equal(a["observation.state_next"], b["observation.state_next"])
 
 
 @pytest.mark.slow

@@ -8,6 +8,13 @@ observation the command was computed from, ``action`` (the command executed: com
 ``expert`` mode, nominal in ``expert-nominal`` mode), ``action.nominal`` (the operator's
 force-blind command; equal to ``action`` in ``expert-nominal`` mode) and
 ``observation.state_next`` (the state the step produced).
+
+DART-style noise (Laskey et al., CoRL 2017). With ``noise=(arm_m, hand_rad)`` the env
+executes the expert's command plus a temporally correlated disturbance (:class:`ActionNoise`)
+on both EE positions and both hands' joint targets, while the frame still records the
+expert's own command as ``action``: the data then shows how the expert answers states a
+little off its path, the kind a learner drifts into. ``observation.state_next`` is the state
+the *executed* (disturbed) command produced.
 """
 
 from __future__ import annotations
@@ -18,10 +25,41 @@ from typing import Any
 
 import numpy as np
 
+from haco_bench.control.actions import ACTION_DIM, SLICES, action_bounds, clip_action
 from haco_bench.sim import constants as C
 
 MODES = ("expert", "expert-nominal")
 TIMEOUT = "timeout"  # failure label of an episode truncated before it succeeded
+
+
+NOISE_CORR = 0.9  # AR(1) coefficient per control step: a 0.5 s correlation time at 20 Hz
+NOISE_STREAM = 0xDA27  # second word of the noise RNG's seed (the first is the episode seed)
+
+
+class ActionNoise:
+    """Stationary AR(1) disturbance ``n_t = ρ n_{t−1} + √(1−ρ²) σ ε_t`` of the executed
+    command: std ``arm_m`` on each EE position axis and ``hand_rad`` on each hand joint target,
+    none on the orientations; ``__call__`` returns the disturbed command clipped to the
+    action box. Seeded from the episode seed, so a noisy episode is as reproducible as a
+    clean one."""
+
+    def __init__(self, arm_m: float, hand_rad: float, seed: int) -> None:
+        for name, v in (("arm_m", arm_m), ("hand_rad", hand_rad)):
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"action noise {name} must be a finite number >= 0, got {v!r}")
+        self.sigma = np.zeros(ACTION_DIM)
+        for side in C.SIDES:
+            self.sigma[SLICES[f"{side}_ee_pos"]] = arm_m
+            self.sigma[SLICES[f"{side}_hand_q"]] = hand_rad
+        self.rng = np.random.default_rng([int(seed), NOISE_STREAM])
+        self.state = self.sigma * self.rng.standard_normal(ACTION_DIM)
+        self.low, self.high = action_bounds()
+
+    def __call__(self, action: np.ndarray) -> np.ndarray:
+        out = clip_action(action + self.state, self.low, self.high)[0].astype(np.float32)
+        eps = self.rng.standard_normal(ACTION_DIM)
+        self.state = NOISE_CORR * self.state + np.sqrt(1 - NOISE_CORR**2) * self.sigma * eps
+        return out
 
 
 def env_id_of(task_name: str) -> str:
@@ -63,13 +101,14 @@ def record_episode(
     cameras: Sequence[str] = C.CAMERAS,
     image_size: int = 128,
     max_steps: int | None = None,
+    noise: Sequence[float] | None = None,
 ) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
     """Roll out one expert episode; returns ``(frames, meta)``.
 
     ``frames`` are :func:`haco_bench.data.step_frame` dicts, one per control step.
     ``meta`` is ``{"seed", "success", "failure", "steps", "wall_s"}``; ``failure`` is the
     env's failure reason, ``"timeout"`` when the episode was truncated without success,
-    and None on success.
+    and None on success. ``noise`` is ``(arm_m, hand_rad)`` of :class:`ActionNoise`, or None.
     """
     from haco_bench.data import step_frame
     from haco_policy import load_policy
@@ -77,6 +116,7 @@ def record_episode(
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     t0 = time.perf_counter()
+    disturb = None if noise is None else ActionNoise(*noise, seed=int(seed))
     env = make_env(task_name, cameras, image_size, max_steps)
     frames: list[dict[str, np.ndarray]] = []
     try:
@@ -87,7 +127,8 @@ def record_episode(
         while not done:
             action = np.asarray(policy.act(obs), dtype=np.float32)
             nominal = action if mode == "expert-nominal" else policy.last_nominal
-            nxt, _, terminated, truncated, info = env.step(action)
+            executed = action if disturb is None else disturb(action)
+            nxt, _, terminated, truncated, info = env.step(executed)
             frames.append(
                 step_frame(obs, action=action, action_nominal=nominal, state_next=nxt["state"])
             )
