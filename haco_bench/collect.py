@@ -270,7 +270,8 @@ def collect(
     root = Path(out)
     cameras = tuple(C.CAMERAS) if images else ()
     env = HACoEnv(task=task, cameras=cameras, image_size=image_size)
-    spec, features = env.task.spec, build_features(env.observation_space)
+    spec = env.task.spec
+    features = build_features(env.observation_space, executed=noise is not None)
     env.close()
     config = {
         "task": env_id,

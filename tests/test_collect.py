@@ -294,7 +294,9 @@ def test_noisy_episode_records_the_expert_command_not_the_executed_one():
     assert meta["steps"] == 12
     # the same first observation gives the same expert command: the frame holds it, clean
     np.testing.assert_array_equal(noisy[0]["action"], clean[0]["action"])
-    # the env executed something else: the next state differs, reproducibly
+    # the env executed something else, recorded beside it: the next state differs, reproducibly
+    assert "action.executed" not in clean[0]
+    assert not np.array_equal(noisy[0]["action.executed"], noisy[0]["action"])
     assert not np.array_equal(
         noisy[0]["observation.state_next"], clean[0]["observation.state_next"]
     )
@@ -318,3 +320,20 @@ def test_full_length_expert_and_nominal_episodes(tmp_path):
             ep = ds.episode(k)
             same = np.array_equal(ep["action"], ep["action.nominal"])
             assert same == (mode == "expert-nominal"), (mode, k)
+
+
+def test_noisy_collect_stores_the_executed_command(tmp_path):
+    from haco_policy.haco.config import HacoConfig
+    from haco_policy.haco.inputs import compliant_intent
+    from haco_policy.haco.windows import TrainingWindows
+
+    root = tmp_path / "dart"
+    collect("unscrew_cap", 1, root, keep_failures=True, images=False, noise=(0.0, 0.05), **SHORT)
+    ds = load_dataset(root)
+    ep = ds.episode(0)
+    assert ep["action.executed"].shape == ep["action"].shape == (30, 62)
+    assert np.abs(ep["action.executed"] - ep["action"]).max() > 0.01
+    # Δq_ci is taken against the executed hand command, not the expert's
+    windows = TrainingWindows(ds, HacoConfig.from_dict({"cameras": []}), progress=False)
+    want = compliant_intent(ep["action.executed"], ep["observation.state_next"])
+    np.testing.assert_allclose(windows.stats["intent.mean"], want.mean(0), atol=1e-5)

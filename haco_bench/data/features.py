@@ -5,7 +5,9 @@ A feature is ``{"dtype", "shape", "names"}``. Observation keys map to LeRobot ke
 ``tactile/wrench`` -> ``observation.tactile.wrench``). Besides the observation a frame
 holds ``action`` (compliant, executed), ``action.nominal`` (the operator's nominal command)
 and ``observation.state_next`` (the state after the step, so ``dq = q_cmp - q_obs`` can be
-formed, DESIGN §6). LeRobot's always-present index columns come last.
+formed, DESIGN §6). A DART-style dataset (``collect --action-noise``) also holds
+``action.executed``, the disturbed command the env ran; there ``action`` is the expert's
+own command. LeRobot's always-present index columns come last.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ DEFAULT_FEATURES: dict[str, dict[str, Any]] = {
 IMAGE_NAMES = ["height", "width", "channels"]
 ACTION_KEYS = ("action", "action.nominal")
 STATE_NEXT_KEY = "observation.state_next"
+EXECUTED_KEY = "action.executed"  # only in DART-style datasets
 
 _AXES = {
     "tactile/wrench": ["pad", "time", "wrench"],  # (10, 9, 6) force N xyz, torque N*m xyz
@@ -101,14 +104,17 @@ def observation_features(observation_space: spaces.Dict) -> dict[str, dict[str, 
     return out
 
 
-def build_features(observation_space: spaces.Dict) -> dict[str, dict[str, Any]]:
-    """The full feature dict of a HACo recording made from an env's observation space."""
+def build_features(
+    observation_space: spaces.Dict, executed: bool = False
+) -> dict[str, dict[str, Any]]:
+    """The full feature dict of a HACo recording made from an env's observation space;
+    ``executed`` adds ``action.executed`` (a recording with disturbed commands)."""
     feats = observation_features(observation_space)
     if "observation.state" not in feats:
         raise KeyError("observation space has no 'state' key; cannot add observation.state_next")
     state = feats["observation.state"]
     feats[STATE_NEXT_KEY] = {**state, "names": list(state["names"])}
-    for key in ACTION_KEYS:
+    for key in (*ACTION_KEYS, EXECUTED_KEY) if executed else ACTION_KEYS:
         feats[key] = {"dtype": "float32", "shape": [ACTION_DIM], "names": action_names()}
     return {**feats, **{k: dict(v) for k, v in DEFAULT_FEATURES.items()}}
 
@@ -119,10 +125,14 @@ def step_frame(
     action: npt.ArrayLike,
     action_nominal: npt.ArrayLike,
     state_next: npt.ArrayLike,
+    action_executed: npt.ArrayLike | None = None,
 ) -> dict[str, np.ndarray]:
-    """One recorded frame (LeRobot keys) from an observation, both actions and the next state."""
+    """One recorded frame (LeRobot keys) from an observation, both actions and the next
+    state (and the executed command, when it was not ``action``)."""
     frame = {feature_key(k): np.asarray(v) for k, v in obs.items()}
     frame["action"] = np.asarray(action, dtype=np.float32)
     frame["action.nominal"] = np.asarray(action_nominal, dtype=np.float32)
     frame[STATE_NEXT_KEY] = np.asarray(state_next, dtype=np.float32)
+    if action_executed is not None:
+        frame[EXECUTED_KEY] = np.asarray(action_executed, dtype=np.float32)
     return frame

@@ -12,9 +12,9 @@ force-blind command; equal to ``action`` in ``expert-nominal`` mode) and
 DART-style noise (Laskey et al., CoRL 2017). With ``noise=(arm_m, hand_rad)`` the env
 executes the expert's command plus a temporally correlated disturbance (:class:`ActionNoise`)
 on both EE positions and both hands' joint targets, while the frame still records the
-expert's own command as ``action``: the data then shows how the expert answers states a
-little off its path, the kind a learner drifts into. ``observation.state_next`` is the state
-the *executed* (disturbed) command produced.
+expert's own command as ``action`` and the disturbed one as ``action.executed``: the data
+then shows how the expert answers states a little off its path, the kind a learner drifts
+into. ``observation.state_next`` is the state the executed command produced.
 """
 
 from __future__ import annotations
@@ -130,7 +130,13 @@ def record_episode(
             executed = action if disturb is None else disturb(action)
             nxt, _, terminated, truncated, info = env.step(executed)
             frames.append(
-                step_frame(obs, action=action, action_nominal=nominal, state_next=nxt["state"])
+                step_frame(
+                    obs,
+                    action=action,
+                    action_nominal=nominal,
+                    state_next=nxt["state"],
+                    action_executed=None if disturb is None else executed,
+                )
             )
             obs, done = nxt, terminated or truncated
     finally:

@@ -3,7 +3,9 @@
 A window is the observation at frame t and the targets of frames t .. t+H-1 of the same
 episode; past the episode's end the last frame's target is repeated and ``valid`` is
 False there (the loss skips those steps). Targets are Y = [A; Δq_ci] z-scored, with A the
-config's ``target_key`` and Δq_ci = A_hand - q_next_hand (``inputs.compliant_intent``).
+config's ``target_key`` and Δq_ci = A_hand - q_next_hand (``inputs.compliant_intent``); in a
+DART-style dataset the hand command is the executed one (``action.executed``), since the
+disturbance is not the operator's intent.
 Images stay uint8, area-resized once to ``config.image_size`` (100 episodes of 3 × 64²
 views are ≈2.5 GB); state and haptics are normalised once, so a batch is a gather.
 
@@ -27,6 +29,7 @@ import torch
 from tqdm import tqdm
 
 from haco_bench.data import Dataset, feature_key
+from haco_bench.data.features import EXECUTED_KEY
 from haco_policy.haco.config import INTENT_DIM, HacoConfig
 from haco_policy.haco.inputs import (
     ARM_POS,
@@ -81,7 +84,8 @@ class TrainingWindows:
             for name, key in OBS_KEYS.items():
                 arrays[name][rows] = ep[feature_key(key)]
             arrays["target"][rows] = ep[config.target_key]
-            arrays["intent"][rows] = compliant_intent(ep["action"], ep["observation.state_next"])
+            executed = ep.get(EXECUTED_KEY, ep["action"])  # DART data: the command run
+            arrays["intent"][rows] = compliant_intent(executed, ep["observation.state_next"])
             arrays["task"][rows] = [task_ids[t] for t in ep["task"]]
             if decision_weight > 1.0:
                 hand = ep["action.nominal"][:, HAND_ACTION]
