@@ -96,8 +96,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     command += [] if args.backend == "process" else ["--backend", args.backend]
     command += [] if args.images is None else ["--images" if args.images else "--no-images"]
     command += [] if args.max_steps is None else ["--max-steps", str(args.max_steps)]
-    noise = args.action_noise
-    command += [] if noise is None else ["--action-noise", *map(str, noise)]
     command += [] if args.name is None else ["--name", args.name]
     try:
         result = evaluate(
