@@ -40,12 +40,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from haco_bench import provenance as _provenance
 from haco_bench.data import layout
 from haco_bench.errors import CorruptDataset, HacoError, require_int
-from haco_bench.expert.recorder import MODES, NOISE_CORR, TIMEOUT, env_id_of, record_episode
+from haco_bench.expert.recorder import (
+    MODES,
+    NOISE_CORR,
+    TIMEOUT,
+    ActionNoise,
+    env_id_of,
+    record_episode,
+)
 from haco_bench.parallel import in_order
 from haco_bench.sim import constants as C
 
@@ -259,10 +264,14 @@ def collect(
             raise CollectError(
                 f"--action-noise must be two numbers ARM_M HAND_RAD, got {noise!r}"
             ) from None
-        if len(noise) != 2 or not all(np.isfinite(v) and v >= 0 for v in noise):
+        if len(noise) != 2:
+            raise CollectError(f"--action-noise must be two numbers ARM_M HAND_RAD, got {noise}")
+        try:
+            ActionNoise.check(*noise)
+        except ValueError as err:
             raise CollectError(
-                f"--action-noise must be two finite numbers >= 0 (ARM_M HAND_RAD), got {noise}"
-            )
+                f"--action-noise must be two finite numbers >= 0 (ARM_M HAND_RAD): {err}"
+            ) from None
     from haco_bench.cli import _resolve_task
 
     task = _resolve_task(task)

@@ -43,10 +43,15 @@ class ActionNoise:
     action box. Seeded from the episode seed, so a noisy episode is as reproducible as a
     clean one."""
 
-    def __init__(self, arm_m: float, hand_rad: float, seed: int) -> None:
+    @staticmethod
+    def check(arm_m: float, hand_rad: float) -> None:
+        """ValueError unless both stds are finite numbers >= 0."""
         for name, v in (("arm_m", arm_m), ("hand_rad", hand_rad)):
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"action noise {name} must be a finite number >= 0, got {v!r}")
+
+    def __init__(self, arm_m: float, hand_rad: float, seed: int) -> None:
+        self.check(arm_m, hand_rad)
         self.sigma = np.zeros(ACTION_DIM)
         for side in C.SIDES:
             self.sigma[SLICES[f"{side}_ee_pos"]] = arm_m
