@@ -85,6 +85,10 @@ def test_config_round_trip_and_errors():
         tiny(no_haptics=True, cgm_no_gate=True)
     with pytest.raises(ValueError, match="rtc_prefix must be in"):
         tiny(rtc_prefix=7)
+    for bad in (-0.1, float("nan"), float("inf"), "1", True):
+        with pytest.raises(ValueError, match="noise_scale must be a number in"):
+            tiny(noise_scale=bad)
+    assert tiny(noise_scale=1).noise_scale == 1.0 and HacoConfig().noise_scale == 1.0
     assert tiny(nominal_no_cis=True).target_key == "action.nominal"
     assert tiny(nominal_no_cis=True).y_dim == tiny(no_cis=True).y_dim == ACTION_DIM
     assert tiny().y_dim == ACTION_DIM + 44 and tiny(no_wrist_cameras=True).views == ("ego",)
@@ -171,6 +175,21 @@ def test_sampling_reproduces_the_prefix_exactly():
     assert torch.equal(out[:, :4], prefix)
     free = model.sample(batch, torch.Generator().manual_seed(0))  # same noise, no prefix
     assert not torch.allclose(out[:, 4:], free[:, 4:])  # the prefix conditions the rest
+
+
+def test_noise_scale_is_the_sampling_temperature():
+    torch.manual_seed(0)
+    model = activate(HacoModel(tiny()))
+    batch = fake_batch(model.config)
+
+    def sample(scale: float, seed: int) -> torch.Tensor:
+        model.config = dataclasses.replace(model.config, noise_scale=scale)
+        return model.sample(batch, torch.Generator().manual_seed(seed))
+
+    assert not torch.allclose(sample(1.0, 0), sample(1.0, 1))
+    assert torch.equal(sample(0.0, 0), sample(0.0, 1))  # deterministic given the inputs
+    v = lambda scale: torch.stack([sample(scale, s) for s in range(8)]).var(0).mean()  # noqa: E731
+    assert v(0.0) == 0 < v(0.3) < v(1.0)
 
 
 def test_training_prefix_and_loss_weights():

@@ -194,12 +194,15 @@ def test_load_errors(ckpt):
 
 
 def test_load_overrides_inference_settings(run):
-    policy = load(run, execute_steps=4, flow_steps=2, rtc_prefix=0)
+    policy = load(run, execute_steps=4, flow_steps=2, rtc_prefix=0, noise_scale=0.5)
     assert (policy.config.execute_steps, policy.model.config.flow_steps) == (4, 2)
+    assert policy.model.config.noise_scale == 0.5
     with pytest.raises(PolicyLoadError, match=r"can override only .* got \['d_model'\]"):
         load(run, d_model=8)
     with pytest.raises(PolicyLoadError, match="bad inference settings"):
         load(run, rtc_prefix=99)
+    with pytest.raises(PolicyLoadError, match="noise_scale must be a number"):
+        load(run, noise_scale=float("nan"))
 
 
 def test_resume_continues_from_the_saved_step(dataset, tmp_path):

@@ -35,7 +35,8 @@ POLICY = "haco"
 FORMAT = 1
 CONFIG_FILE = "config.json"
 WEIGHTS_FILE = "model.safetensors"
-INFERENCE_FIELDS = ("flow_steps", "execute_steps", "rtc_prefix")  # free of the weights
+# the settings free of the weights, which load() may override
+INFERENCE_FIELDS = ("flow_steps", "noise_scale", "execute_steps", "rtc_prefix")
 
 
 def save(
@@ -98,12 +99,13 @@ def load(
     directory: str | Path,
     device: str | torch.device = "cpu",
     instruction: str | None = None,
-    **inference: int,
+    **inference: float,
 ) -> HacoPolicy:
     """The `HacoPolicy` stored in ``directory``; PolicyLoadError with a one-line reason.
 
     ``inference`` may override the settings that do not change the weights:
-    ``flow_steps``, ``execute_steps``, ``rtc_prefix`` (e.g. ``load(d, execute_steps=20)``).
+    ``flow_steps``, ``noise_scale``, ``execute_steps``, ``rtc_prefix`` (e.g.
+    ``load(d, execute_steps=20)``).
     """
     root = Path(directory)
     if not root.is_dir():

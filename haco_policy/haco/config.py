@@ -55,6 +55,9 @@ class HacoConfig:
     # chunking and flow matching (paper: "Active Compliance Learning", "Experimental Setup")
     horizon: int = 40  # H action steps per chunk
     flow_steps: int = 5  # Euler steps at inference
+    # std of the source noise Y_0 at inference (1: as trained; < 1 samples nearer the
+    # flow's mode, a sampling temperature; 0: deterministic given the observation)
+    noise_scale: float = 1.0
     cis_weight: float = 0.5  # λ_CIS
     rtc_max_prefix: int = 12  # training prefix d ~ U{0..12}
     rtc_prefix: int = 10  # inference prefix committed from the previous chunk
@@ -101,6 +104,10 @@ class HacoConfig:
             _positive(name, getattr(self, name))
         _positive("deform_size", self.deform_size)
         _positive("execute_steps", self.execute_steps)
+        scale = self.noise_scale
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 <= scale <= 10:
+            raise ValueError(f"noise_scale must be a number in [0, 10], got {scale!r}")
+        object.__setattr__(self, "noise_scale", float(scale))
         if self.d_model % self.n_heads or self.d_haptic % self.n_heads:
             raise ValueError(
                 f"d_model ({self.d_model}) and d_haptic ({self.d_haptic}) must be multiples of n_heads ({self.n_heads})"

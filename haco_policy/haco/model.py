@@ -142,7 +142,7 @@ class HacoModel(nn.Module):
         cond = self.condition(batch)
         b = len(batch["state"])
         dev = batch["state"].device
-        noise = flow.sample_noise((b, cfg.horizon, cfg.y_dim), generator, dev)
+        noise = flow.sample_noise((b, cfg.horizon, cfg.y_dim), generator, dev) * cfg.noise_scale
         full = mask = None
         if prefix is not None and prefix.shape[1] > 0:
             d = prefix.shape[1]
