@@ -83,6 +83,24 @@ def _default_out(policy: str, task: str) -> str:
     return f"eval_out/{safe(policy_name(policy))}__{safe(task.replace('HACo/', ''))}.json"
 
 
+def _inference_overrides(items: list[str] | None) -> dict[str, float] | None:
+    """``["noise_scale=0.5", "execute_steps=5"]`` -> {name: int or float}; EvalError if malformed."""
+    from haco_bench.eval import EvalError
+
+    if not items:
+        return None
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        try:
+            if not (sep and key):
+                raise ValueError
+            out[key] = int(text) if text.lstrip("+-").isdigit() else float(text)
+        except ValueError:
+            raise EvalError(f"--inference wants NAME=NUMBER, got {item!r}") from None
+    return out
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     from haco_bench.eval import evaluate
     from haco_bench.eval.report import format_table
@@ -96,8 +114,12 @@ def _evaluate(args: argparse.Namespace) -> int:
     command += [] if args.backend == "process" else ["--backend", args.backend]
     command += [] if args.images is None else ["--images" if args.images else "--no-images"]
     command += [] if args.max_steps is None else ["--max-steps", str(args.max_steps)]
+    command += [] if args.image_size == 128 else ["--image-size", str(args.image_size)]
     command += [] if args.name is None else ["--name", args.name]
+    for item in args.inference or ():
+        command += ["--inference", item]
     try:
+        inference = _inference_overrides(args.inference)
         result = evaluate(
             args.policy,
             args.task,
@@ -115,6 +137,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             name=args.name,
             progress=not args.no_progress,
             command=command,
+            inference=inference,
         )
     except KeyboardInterrupt:
         print("haco-bench: interrupted; rerun the same command to resume", file=sys.stderr)
@@ -223,6 +246,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--image-size", type=int, default=128, help="camera image side (px)")
     p.add_argument("--max-steps", type=int, default=None, help="cap on steps per episode")
     p.add_argument("--name", default=None, help="policy name in tables (default: the spec)")
+    p.add_argument("--inference", action="append", metavar="NAME=NUMBER",
+                   help="override a checkpoint's inference setting (repeatable), e.g. "
+                   "noise_scale=0.5 or execute_steps=5; kept in the result's settings")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_evaluate)
     p = sub.add_parser(

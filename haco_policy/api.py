@@ -179,8 +179,16 @@ def policy_checksum(spec: str) -> str:
     return "sha256:" + h.hexdigest()
 
 
-def load_policy(spec: str, env=None, **kwargs) -> Policy:
-    """Resolve a policy spec (see the module docstring) into a `Policy`."""
+def load_policy(spec: str, env=None, *, inference: dict | None = None, **kwargs) -> Policy:
+    """Resolve a policy spec (see the module docstring) into a `Policy`.
+
+    ``inference``: overrides of a checkpoint's weight-free inference settings (for HACo
+    ``flow_steps``, ``noise_scale``, ``execute_steps``, ``rtc_prefix``), passed to its
+    loader; any other spec refuses them."""
+    if inference and not _is_path(spec):
+        raise PolicyLoadError(
+            f"inference settings {dict(inference)} apply to checkpoint directories only, not {spec!r}"
+        )
     if spec in ("expert", "expert-nominal"):
         if env is None:
             raise PolicyLoadError(f"policy {spec!r} reads privileged state: pass env=")
@@ -192,7 +200,7 @@ def load_policy(spec: str, env=None, **kwargs) -> Policy:
     if _is_path(spec):
         config = checkpoint_config(spec)
         loader = _import(CHECKPOINT_LOADERS[config["policy"]], spec)
-        return loader(spec, device=kwargs.get("device", "cpu"))
+        return loader(spec, device=kwargs.get("device", "cpu"), **(inference or {}))
     if ":" in spec:
         factory = _import(spec, spec)
         offered = dict(kwargs)

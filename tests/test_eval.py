@@ -150,6 +150,14 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
     assert err.startswith("haco-bench: error: unknown task") and "\n" not in err
     assert main(["evaluate", "--policy", "nope", "--task", "UnscrewCap-v0"]) == 2
     assert "unknown policy 'nope'" in capsys.readouterr().err
+    with pytest.raises(EvalError, match="apply to checkpoint directories only, not 'random'"):
+        evaluate("random", "UnscrewCap-v0", inference={"noise_scale": 0.5}, out=tmp_path / "r.json")
+    with pytest.raises(EvalError, match="--inference noise_scale=nan: expected a setting name"):
+        evaluate("random", "UnscrewCap-v0", inference={"noise_scale": float("nan")})
+    for bad in ("noise_scale", "=1", "noise_scale=half"):
+        assert main(["evaluate", "--policy", "random", "--inference", bad]) == 2
+        assert f"--inference wants NAME=NUMBER, got '{bad}'" in capsys.readouterr().err
+    assert not (tmp_path / "r.json").exists()
     with pytest.raises(SystemExit) as exit_:
         main(["evaluate", "--help"])
     assert exit_.value.code == 0 and "--video K" in capsys.readouterr().out

@@ -13,7 +13,7 @@ from safetensors.torch import load_file, save_file
 
 from haco_bench.collect import collect
 from haco_bench.data import load_dataset
-from haco_policy import PolicyLoadError
+from haco_policy import PolicyLoadError, load_policy
 from haco_policy.haco import HacoPolicy, load, read_config
 from haco_policy.haco.windows import TrainingWindows, decision_windows
 from haco_policy.train import TrainError, main, train
@@ -203,6 +203,7 @@ def test_load_overrides_inference_settings(run):
         load(run, rtc_prefix=99)
     with pytest.raises(PolicyLoadError, match="noise_scale must be a number"):
         load(run, noise_scale=float("nan"))
+    assert load_policy(str(run), inference={"noise_scale": 0.25}).model.config.noise_scale == 0.25
 
 
 def test_resume_continues_from_the_saved_step(dataset, tmp_path):
@@ -241,7 +242,7 @@ def test_train_argument_errors_and_cli(dataset, tmp_path, capsys):
 def test_haco_bench_evaluate_runs_a_checkpoint(run, tmp_path):
     """The checkpoint directory as an evaluate spec: cameras on, the same rows in-process
     and in two fresh worker processes (torch's global RNG is seeded per episode)."""
-    from haco_bench.eval import evaluate
+    from haco_bench.eval import EvalError, evaluate
 
     kw = dict(episodes=2, max_steps=10, images=True, image_size=32, progress=False)
     a = evaluate(str(run), "UnscrewCap-v0", out=tmp_path / "a.json", **kw)
@@ -252,6 +253,13 @@ def test_haco_bench_evaluate_runs_a_checkpoint(run, tmp_path):
     ]  # noqa: E731
     assert [e["error"] for e in rows(a)] == [None, None] and rows(a) == rows(b)
     assert a["settings"]["images"] is True and a["policy"]["checksum"].startswith("sha256:")
+    assert "inference" not in a["settings"]
+    c = evaluate(
+        str(run), "UnscrewCap-v0", out=tmp_path / "c.json", inference={"noise_scale": 0}, **kw
+    )
+    assert c["settings"]["inference"] == {"noise_scale": 0} and rows(c)[0]["error"] is None
+    with pytest.raises(EvalError, match=r"can override only .* got \['d_model'\]"):
+        evaluate(str(run), "UnscrewCap-v0", out=tmp_path / "d.json", inference={"d_model": 8}, **kw)
 
 
 def test_decision_windows_mark_chunks_holding_a_hand_change():

@@ -46,13 +46,18 @@ class EpisodeJob:
     device: str = "cpu"
     video: str | None = None  # mp4 path, or None
     plot: str | None = None  # png path, or None
+    inference: tuple[tuple[str, float], ...] = ()  # a checkpoint's inference overrides
 
 
-def policy_kwargs(policy: str, seed: int, device: str) -> dict[str, Any]:
-    """What ``load_policy`` gets besides the env: random's seed, a learned policy's device."""
+def policy_kwargs(
+    policy: str, seed: int, device: str, inference: tuple[tuple[str, float], ...] = ()
+) -> dict[str, Any]:
+    """What ``load_policy`` gets besides the env: random's seed, a learned policy's device,
+    a checkpoint's inference overrides."""
+    extra = {"inference": dict(inference)} if inference else {}
     if policy == "random":
-        return {"seed": int(seed)}
-    return {} if policy in BUILTIN_POLICIES else {"device": device}
+        return {"seed": int(seed)} | extra
+    return extra if policy in BUILTIN_POLICIES else {"device": device} | extra
 
 
 def _seed_globals(seed: int, policy: str) -> None:
@@ -95,7 +100,7 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
         _seed_globals(job.seed, job.policy)
         obs, info = env.reset(seed=int(job.seed))
         try:
-            kwargs = policy_kwargs(job.policy, job.seed, job.device)
+            kwargs = policy_kwargs(job.policy, job.seed, job.device, job.inference)
             policy = load_policy(job.policy, env=env, **kwargs)
             policy.reset()
         except Exception as err:  # noqa: BLE001  (any policy fault is the policy's failure)

@@ -25,10 +25,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -74,7 +75,22 @@ def _check_device(device: str) -> None:
             raise EvalError(f"--device {device}: torch {torch.__version__} sees no CUDA device")
 
 
-def _probe_policy(policy: str, task: str, device: str) -> None:
+def _check_inference(inference) -> tuple[tuple[str, float], ...]:
+    """The overrides as sorted (name, number) pairs; EvalError unless names map to finite numbers."""
+    if inference is None:
+        return ()
+    if not isinstance(inference, Mapping):
+        raise EvalError(f"--inference must map setting names to numbers, got {inference!r}")
+    for key, value in inference.items():
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if not isinstance(key, str) or not number or not math.isfinite(value):
+            raise EvalError(
+                f"--inference {key}={value!r}: expected a setting name and a finite number"
+            )
+    return tuple(sorted(inference.items()))
+
+
+def _probe_policy(policy: str, task: str, device: str, inference=()) -> None:
     """Load the policy once on the first task's env: a policy that cannot load stops the
     run here, with its reason, instead of failing every episode."""
     from haco_bench.expert.recorder import make_env
@@ -84,7 +100,7 @@ def _probe_policy(policy: str, task: str, device: str) -> None:
     try:
         env.reset(seed=0)
         try:
-            load_policy(policy, env=env, **policy_kwargs(policy, 0, device))
+            load_policy(policy, env=env, **policy_kwargs(policy, 0, device, inference))
         except HacoError as err:
             raise EvalError(f"policy {policy!r} cannot be loaded: {err}") from None
         except Exception as err:  # noqa: BLE001  (a factory's own exception)
@@ -191,12 +207,15 @@ def evaluate(
     name: str | None = None,
     progress: bool = True,
     command: Sequence[str] | None = None,
+    inference: Mapping[str, float] | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``policy`` on ``tasks``; writes and returns the result (schema in
     :mod:`haco_bench.eval.schema`). Artifacts go to ``<out without .json>/``.
 
     ``images=None`` gives cameras to every policy except the built-in ones, which never
     look at them; ``max_steps`` caps episodes (default: each task's ``max_episode_steps``).
+    ``inference`` overrides a checkpoint's weight-free inference settings (e.g.
+    ``{"noise_scale": 0.5}``); they are part of ``settings``, so a resume must repeat them.
     """
     from tqdm import tqdm
 
@@ -214,6 +233,7 @@ def evaluate(
     if backend not in BACKENDS:
         raise EvalError(f"--backend must be one of {list(BACKENDS)}, got {backend!r}")
     _check_device(device)
+    overrides = _check_inference(inference)
     specs = {t: task_class(t)().spec for t in names}
     for spec in specs.values():
         if seed is None and episodes > spec.eval_seed_count:
@@ -226,7 +246,7 @@ def evaluate(
             import ray  # noqa: F401
         except ImportError:
             raise EvalError("--backend ray needs Ray: pip install 'haco-bench[ray]'") from None
-    _probe_policy(policy, names[0], device)
+    _probe_policy(policy, names[0], device, overrides)
     images = policy not in BUILTIN_POLICIES if images is None else bool(images)
     out = Path(out)
     art = out.with_suffix("") if out.suffix == ".json" else out.with_name(out.name + "_artifacts")
@@ -247,6 +267,7 @@ def evaluate(
             device=device,
             video=artifact("videos", t, i, "mp4") if i < video else None,
             plot=artifact("plots", t, i, "png") if plots else None,
+            inference=overrides,
         )  # fmt: skip
         for t in names
         for i in range(episodes)
@@ -256,6 +277,8 @@ def evaluate(
         "episodes": episodes, "seed": seed, "images": images, "image_size": image_size,
         "max_steps": max_steps, "device": device, "video": video, "plots": plots,
     }  # fmt: skip
+    if overrides:  # absent otherwise, so runs without overrides keep their old settings
+        settings["inference"] = dict(overrides)
     header = {
         "format": PARTIAL_FORMAT,
         "policy": policy,

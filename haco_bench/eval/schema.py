@@ -7,7 +7,9 @@ Version 1. Top level::
     policy          {spec, name, checksum}       checksum: sha256 of the checkpoint files,
                                                  or of the built-in/factory policy's source
     settings        {episodes, seed, images, image_size, max_steps, device, video, plots,
-                     workers, backend}            seed: null = each task spec's eval seeds
+                     workers, backend, inference?} seed: null = each task spec's eval seeds;
+                                                 inference: a checkpoint's overridden
+                                                 inference settings, only when given
     tasks           {env id: task}
     mean_rate       mean over tasks of the success rate
     provenance      {tool, git {sha, dirty}, versions {python, haco-bench, mujoco,
