@@ -259,13 +259,14 @@ def collect(
         raise CollectError(f"--mode must be one of {list(MODES)}, got {mode!r}")
     if noise is not None:
         try:
-            noise = [float(v) for v in noise]
+            arm_hand = [float(v) for v in noise]
+            if len(arm_hand) != 2:
+                raise ValueError
         except (TypeError, ValueError):
             raise CollectError(
                 f"--action-noise must be two numbers ARM_M HAND_RAD, got {noise!r}"
             ) from None
-        if len(noise) != 2:
-            raise CollectError(f"--action-noise must be two numbers ARM_M HAND_RAD, got {noise}")
+        noise = arm_hand
         try:
             ActionNoise.check(*noise)
         except ValueError as err:

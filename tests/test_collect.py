@@ -19,7 +19,7 @@ from conftest import REPO, subprocess_env
 
 import haco_bench
 from haco_bench.cli import main
-from haco_bench.collect import LOCK_PATH, STATE_PATH, collect
+from haco_bench.collect import LOCK_PATH, STATE_PATH, CollectError, collect
 from haco_bench.data import load_dataset
 from haco_bench.expert.recorder import record_episode
 
@@ -263,6 +263,9 @@ def test_bad_input_is_a_one_line_error(base, tmp_path, capsys):
     assert "two finite numbers >= 0" in _error(
         capsys, *ok[:4], "--out", str(tmp_path / "n"), *short, "--action-noise", "0", "-1"
     )
+    for bad in ((1.0,), ("a", 1.0)):
+        with pytest.raises(CollectError, match=r"must be two numbers ARM_M HAND_RAD, got \("):
+            collect("unscrew_cap", 1, tmp_path / "n", noise=bad, images=False)
     assert not (tmp_path / "n").exists()
 
 
