@@ -7,7 +7,7 @@ Time convention: flow time t in [0, 1], **t = 0 is noise, t = 1 is data**:
 
 Training draws t ~ U[0, 1) per sample and regresses v_θ(Y_t, t) on v*. Sampling
 integrates dY/dt = v_θ from t = 0 to 1 with ``steps`` explicit Euler steps
-(t_k = k / steps). The policy starts it from σ·Y_0 with σ = ``HacoConfig.noise_scale``:
+(t_k = k / steps). ``HacoModel.sample`` starts it from σ·Y_0, σ = ``HacoConfig.noise_scale``:
 1 (the default) is the distribution trained on, σ < 1 a sampling temperature that keeps
 chunks nearer the mode. With an RTC prefix, the prefix tokens are held at their clean values
 (flow time 1, which the velocity model is told through its prefix mask) while the rest
