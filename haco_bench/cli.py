@@ -51,6 +51,7 @@ def _collect(args: argparse.Namespace) -> int:
     command += [] if args.max_steps is None else ["--max-steps", str(args.max_steps)]
     noise = args.action_noise
     command += [] if noise is None else ["--action-noise", *map(str, noise)]
+    command += [] if args.takeover is None else ["--takeover", args.takeover]
     try:
         res = collect(
             args.task,
@@ -63,6 +64,7 @@ def _collect(args: argparse.Namespace) -> int:
             image_size=args.image_size,
             max_steps=args.max_steps,
             noise=noise,
+            takeover=args.takeover,
             progress=not args.no_progress,
             command=command,
         )
@@ -207,6 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--action-noise", type=float, nargs=2, default=None, metavar=("ARM_M", "HAND_RAD"),
                    help="DART-style noise on the executed commands: std of the EE positions (m) "
                         "and hand joint targets (rad); the recorded action stays the expert's")  # fmt: skip
+    p.add_argument("--takeover", default=None, metavar="POLICY",
+                   help="DAgger-style: POLICY (a checkpoint directory) drives each attempt until "
+                        "a seeded takeover step, then the expert continues and only its steps "
+                        "are recorded (haco_bench.expert.takeover)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
     sub.add_parser(

@@ -32,6 +32,7 @@ provenance is appended to ``provenance["resumed"]``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import sys
 import time
@@ -51,6 +52,7 @@ from haco_bench.expert.recorder import (
     env_id_of,
     record_episode,
 )
+from haco_bench.expert.takeover import TakeoverRule, record_takeover
 from haco_bench.parallel import in_order
 from haco_bench.sim import constants as C
 
@@ -195,6 +197,24 @@ def _reconcile(root: Path, attempts: list[dict[str, Any]], written: dict[int, in
     ]
 
 
+def _check_takeover(policy: str, env, mode: str, noise) -> dict[str, Any]:
+    """The ``takeover`` entry of the collect config; CollectError if it cannot run."""
+    from haco_policy.api import checkpoint_config
+
+    if mode != "expert" or noise is not None:
+        raise CollectError(
+            "--takeover records the compliant expert: use --mode expert, no --action-noise"
+        )
+    if not hasattr(env.task, "takeover_plan"):
+        raise CollectError(f"task {env.task.name!r} has no takeover plan (Task.takeover_plan)")
+    try:
+        sha = checkpoint_config(policy).get("weights_sha256")
+    except HacoError as err:
+        raise CollectError(f"--takeover {policy!r}: {err}") from None
+    rule = json.loads(json.dumps(dataclasses.asdict(TakeoverRule())))  # as a resume reads it
+    return {"policy": str(policy), "weights_sha256": sha, "rule": rule}
+
+
 # ---------------------------------------------------------------------------------- lock
 @contextlib.contextmanager
 def _exclusive(root: Path) -> Iterator[None]:
@@ -232,6 +252,7 @@ def collect(
     image_size: int = 128,
     max_steps: int | None = None,
     noise: Sequence[float] | None = None,
+    takeover: str | None = None,
     progress: bool = True,
     command: Sequence[str] | None = None,
     recorder: Recorder = record_episode,
@@ -242,8 +263,11 @@ def collect(
     camera; ``max_steps`` caps the episode length (default: the spec's
     ``max_episode_steps``); ``noise=(arm_m, hand_rad)`` disturbs the executed commands
     DART-style (:class:`~haco_bench.expert.recorder.ActionNoise`; the frames keep the
-    expert's own command as ``action``). ``recorder`` must be a picklable top-level function with
-    :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook).
+    expert's own command as ``action``). ``takeover``: a checkpoint directory that drives
+    each attempt until the expert takes over (:mod:`haco_bench.expert.takeover`; only the
+    expert's steps are recorded). ``recorder`` must be a picklable top-level function with
+    :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook; with
+    ``takeover`` it also gets the policy).
     """
     from tqdm import tqdm
 
@@ -281,6 +305,10 @@ def collect(
     cameras = tuple(C.CAMERAS) if images else ()
     env = HACoEnv(task=task, cameras=cameras, image_size=image_size)
     spec = env.task.spec
+    if takeover is not None:
+        takeover_config = _check_takeover(takeover, env, mode, noise)
+        if recorder is record_episode:
+            recorder = record_takeover
     features = build_features(env.observation_space, executed=noise is not None)
     env.close()
     config = {
@@ -294,6 +322,8 @@ def collect(
     }
     if noise is not None:  # absent (not null) without noise: older datasets still resume
         config["action_noise"] = {"arm_m": noise[0], "hand_rad": noise[1], "corr": NOISE_CORR}
+    if takeover is not None:  # absent without a takeover, as above
+        config["takeover"] = takeover_config
     _check_out(root, config)  # read-only: refuse before creating anything
     root.mkdir(parents=True, exist_ok=True)
     with _exclusive(root):
@@ -327,6 +357,7 @@ def collect(
                 image_size,
                 config["max_steps"],
                 noise,
+                *([] if takeover is None else [str(takeover)]),
             )
             for i in range(done_before, episodes)
         ]
@@ -365,6 +396,7 @@ def collect(
                         "failure": failure,
                         "steps": int(meta["steps"]),
                         "episode_index": index,
+                        **({} if takeover is None else {"takeover_step": meta["takeover_step"]}),
                     }
                 )
                 _write_state(root, config, attempts)

@@ -67,11 +67,11 @@ class CompliantExpert:
     `last_nominal` keeps the nominal action of the last step, for recording.
     """
 
-    def __init__(self, env, params=None) -> None:
+    def __init__(self, env, params=None, plan: str = "plan") -> None:
         from haco_bench.expert.compliance import ComplianceLayer
         from haco_bench.expert.operator import ScriptedOperator
 
-        self.operator = ScriptedOperator(env)
+        self.operator = ScriptedOperator(env, plan)
         if params is None:  # the task's own gains (`[compliance]` in its TOML)
             import dataclasses
 

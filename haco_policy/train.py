@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from haco_bench.data import Dataset, feature_key, load_dataset
+from haco_bench.data import Dataset, DatasetUnion, feature_key, load_dataset
 from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import HacoError
 from haco_bench.sim import constants as C
@@ -52,7 +52,7 @@ class TrainError(HacoError, ValueError):
 
 
 def train(
-    dataset: str | Path | Dataset,
+    dataset: str | Path | Dataset | DatasetUnion | Sequence[str | Path],
     out: str | Path,
     *,
     config: HacoConfig | Mapping[str, Any] | None = None,
@@ -92,7 +92,7 @@ def train(
         raise TrainError(f"decision_weight must be a number >= 1, got {decision_weight!r}")
     dev = resolve_device(device)
     out = Path(out)
-    ds = dataset if isinstance(dataset, Dataset) else load_dataset(dataset)
+    ds = open_datasets(dataset)
     state_path = out / STATE_FILE
     saved = None
     if resume and state_path.is_file():
@@ -158,7 +158,7 @@ def train(
     warmup_steps = max(1, round(warmup * steps))
     run = {"steps": steps, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
            "warmup": warmup, "grad_clip": grad_clip, "seed": seed, "ema": ema,
-           "dataset": str(ds.root), "frames": len(windows), "decision_weight": decision_weight,
+           "dataset": dataset_roots(ds), "frames": len(windows), "decision_weight": decision_weight,
            "decision_share": round(windows.decision_share, 4),
            "init": str(init) if init is not None else None}  # fmt: skip
     if saved is not None and saved.get("init") is not None:
@@ -245,7 +245,35 @@ def resolve_device(device: str) -> torch.device:
     return dev
 
 
-def resolve_config(config: HacoConfig | Mapping[str, Any] | None, ds: Dataset) -> HacoConfig:
+def open_datasets(
+    dataset: str | Path | Dataset | DatasetUnion | Sequence[str | Path],
+) -> Dataset | DatasetUnion:
+    """A dataset to train on: one directory, or several read as one (``DatasetUnion``)."""
+    if isinstance(dataset, Dataset | DatasetUnion):
+        return dataset
+    if isinstance(dataset, str | Path):
+        return load_dataset(dataset)
+    paths = list(dataset)
+    if len(set(map(str, paths))) != len(paths):
+        raise TrainError(f"--dataset lists a directory twice: {[str(p) for p in paths]}")
+    if len(paths) == 1:
+        return load_dataset(paths[0])
+    try:
+        return DatasetUnion([load_dataset(p) for p in paths])
+    except ValueError as err:  # CorruptDataset included
+        raise TrainError(str(err)) from None
+
+
+def dataset_roots(ds: Dataset | DatasetUnion) -> str | list[str]:
+    """What the run records as its dataset: the root, or the roots of a union."""
+    if isinstance(ds, DatasetUnion):
+        return [str(d.root) for d in ds.datasets]
+    return str(ds.root)
+
+
+def resolve_config(
+    config: HacoConfig | Mapping[str, Any] | None, ds: Dataset | DatasetUnion
+) -> HacoConfig:
     """The run's config: a ``HacoConfig`` as given (instructions filled from the dataset if
     empty), or overrides on defaults that take cameras, history, deformation size and
     instructions from the dataset."""
@@ -266,7 +294,7 @@ def resolve_config(config: HacoConfig | Mapping[str, Any] | None, ds: Dataset) -
         raise TrainError(f"bad HACo config: {err}") from None
 
 
-def check_dataset(cfg: HacoConfig, ds: Dataset, decisions: bool = False) -> None:
+def check_dataset(cfg: HacoConfig, ds: Dataset | DatasetUnion, decisions: bool = False) -> None:
     """The dataset has what the config reads: views, shapes, next state, target (and the
     nominal action when decision windows are oversampled)."""
     feats = ds.features
@@ -310,7 +338,8 @@ def parse_config(text: str | None) -> dict[str, Any]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="haco-bench train", description="Train a HACo policy.")
-    p.add_argument("--dataset", required=True, help="dataset directory (haco-bench collect)")
+    p.add_argument("--dataset", required=True, nargs="+", metavar="DIR",
+                   help="dataset directory (haco-bench collect); several are read as one")  # fmt: skip
     p.add_argument("--out", required=True, help="run directory: checkpoint + train_state.pt")
     p.add_argument("--policy", default="haco", choices=["haco"], help="policy type")
     p.add_argument("--config", default=None, help="HacoConfig overrides: JSON object or file")

@@ -411,3 +411,56 @@ def test_relative_arm_targets_and_policy(dataset, tmp_path):
     policy.reset()
     acts = [policy.act(frame_obs(dataset, t)) for t in range(12)]
     assert np.array_equal(np.stack(acts[:12]), first[:12])  # 8 executed + 4 committed
+
+
+def test_several_datasets_train_as_one(dataset, tmp_path):
+    import copy
+
+    from haco_bench.data import CorruptDataset, DatasetUnion
+    from haco_policy.haco.config import HacoConfig
+
+    other = tmp_path / "copy"
+    shutil.copytree(dataset.root, other)
+    union = DatasetUnion([dataset, load_dataset(other)])
+    assert (len(union), union.num_episodes) == (2 * len(dataset), 2 * dataset.num_episodes)
+    np.testing.assert_array_equal(union.episode(2)["action"], dataset.episode(0)["action"])
+    with pytest.raises(IndexError, match="out of range"):
+        union.episode(4)
+    cfg = HacoConfig.from_dict({**TINY, "cameras": []})
+    one, two = TrainingWindows(dataset, cfg), TrainingWindows(union, cfg)
+    assert two.frames == 2 * one.frames
+    np.testing.assert_allclose(two.target[one.frames :], one.target, atol=1e-5)
+    out = train([dataset.root, other], tmp_path / "run", config=TINY, steps=2, batch_size=4,
+                progress=False)  # fmt: skip
+    run = read_config(out)[1]["extra"]["train"]
+    assert run["dataset"] == [str(dataset.root), str(other)] and run["frames"] == len(union)
+    with pytest.raises(TrainError, match="lists a directory twice"):
+        train([dataset.root, dataset.root], tmp_path / "x", config=TINY, steps=1, progress=False)
+    odd = copy.copy(load_dataset(other))
+    odd.features = {**odd.features, "observation.state": {"dtype": "float32", "shape": [131]}}
+    with pytest.raises(CorruptDataset, match="disagree on 'observation.state'"):
+        DatasetUnion([dataset, odd])
+
+
+def test_collect_takeover_records_the_expert_after_a_checkpoint_drove(run, tmp_path, capsys):
+    from haco_bench.cli import main as cli
+
+    root = tmp_path / "takeover"
+    collect("UnscrewCap-v0", 1, root, images=True, image_size=32, max_steps=40,
+            keep_failures=True, progress=False, takeover=str(run))  # fmt: skip
+    state = json.loads((root / "meta" / "collect_state.json").read_text())
+    assert state["config"]["takeover"]["policy"] == str(run)
+    assert state["config"]["takeover"]["weights_sha256"] == read_config(run)[1]["weights_sha256"]
+    attempt = state["attempts"][0]
+    assert attempt["takeover_step"] == 40  # the tiny policy never lets the thread out
+    ds = load_dataset(root)
+    assert ds.num_episodes == 1 and len(ds) == attempt["steps"] > 0
+    # the recorded actions are the expert's: its first command is the takeover plan's rise
+    first = ds.episode(0)["action.nominal"][0]
+    assert np.all(np.isfinite(first))
+    base = ["collect", "--task", "UnscrewCap-v0", "--episodes", "1", "--out", str(root),
+            "--image-size", "32", "--max-steps", "40", "--keep-failures", "--no-progress"]  # fmt: skip
+    assert cli([*base, "--takeover", str(tmp_path)]) == 2
+    assert "--takeover" in capsys.readouterr().err
+    assert cli(base) == 2  # resuming without the takeover is another collection
+    assert "was collected with takeover=" in capsys.readouterr().err

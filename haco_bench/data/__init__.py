@@ -15,6 +15,7 @@ from haco_bench.data.features import (
 )
 from haco_bench.data.reader import Dataset, load_dataset
 from haco_bench.data.stats import STAT_NAMES
+from haco_bench.data.union import DatasetUnion
 from haco_bench.data.writer import DatasetWriter
 from haco_bench.errors import CorruptDataset
 
@@ -23,6 +24,7 @@ __all__ = [
     "STAT_NAMES",
     "CorruptDataset",
     "Dataset",
+    "DatasetUnion",
     "DatasetWriter",
     "action_names",
     "build_features",

@@ -51,6 +51,16 @@ def rz(psi: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def hand_yaw(env) -> float:
+    """The right hand's yaw about world z, rad, relative to `FINGERS_DOWN` (the
+    `cap_press_turn` sweep angle psi), in [-0.5, 2π - 0.5): an unscrewing sweep runs psi
+    from 0 to about 3 rad, so it never wraps."""
+    base = env.unwrapped
+    x = base.data.site_xmat[base._ee_sites[1]].reshape(3, 3)[:, 0]
+    psi = float(np.arctan2(x[1], x[0]))
+    return psi + 2 * np.pi if psi < -0.5 else psi
+
+
 def press_hand_q() -> np.ndarray:
     """(22,) right hand: index/middle nearly straight, ring/pinky curled, thumb tucked."""
     q = np.zeros(22)
@@ -72,49 +82,62 @@ def scissor_hand_q(spread_rad: float) -> np.ndarray:
 
 def cap_scissor_lift(
     env, *, psi_rad: float | None = None, squeeze_rad: float = 0.0, lift_m: float = 0.06,
-    hold_steps: int = 20,
+    hold_steps: int = 20, track_cap: bool = False,
 ) -> Iterator[np.ndarray]:  # fmt: skip
     """Actions that take the cap between the index and middle fingertips (a scissor
     grasp: the fingers spread, straddle the skirt, and adduct to `-squeeze_rad`, a pose
-    that goes through the cap) and lift it `lift_m`, holding there `hold_steps`."""
+    that goes through the cap) and lift it `lift_m`, holding there `hold_steps`.
+
+    The grasp aims at where the cap is when the lift starts, or with `track_cap` at where
+    it is at each step of the approach (for a cap that may still be rocking after
+    another controller let go of it); the aim is frozen when the fingers close."""
     base = env.unwrapped
     task, d = base.task, base.data
     a = hold_action(env)
     if psi_rad is None:  # keep the hand's current yaw about the vertical
-        x = d.site_xmat[base._ee_sites[1]].reshape(3, 3)[:, 0]
-        psi_rad = float(np.arctan2(x[1], x[0]))
+        psi_rad = hand_yaw(env)
     rot = rz(psi_rad) @ FINGERS_DOWN
     a[12:18] = mat_to_rot6d(rot)
-    mid = d.xpos[task.cap] + [0.0, 0.0, -0.002]  # upper skirt: the pads clear the neck
 
-    def ee(h: float) -> np.ndarray:
-        return mid + [0.0, 0.0, h] + rot @ (np.asarray(EE_POS) - SCISSOR_POINT)
+    def aim() -> np.ndarray:
+        return d.xpos[task.cap] + [0.0, 0.0, -0.002]  # upper skirt: the pads clear the neck
 
-    def move(n: int, pos: np.ndarray, q: np.ndarray | None = None) -> Iterator[np.ndarray]:
+    mid = aim()
+
+    def move(n: int, h: float, q: np.ndarray | None = None, track: bool = False) -> Iterator[np.ndarray]:  # fmt: skip
+        nonlocal mid
         p0, q0 = a[9:12].copy(), a[40:62].copy()
         for i in range(1, n + 1):
+            if track:
+                mid = aim()
+            pos = mid + [0.0, 0.0, h] + rot @ (np.asarray(EE_POS) - SCISSOR_POINT)
             a[9:12] = p0 + (pos - p0) * i / n
             if q is not None:
                 a[40:62] = q0 + (q - q0) * i / n
             yield a.copy()
 
-    yield from move(8, ee(0.04))
-    yield from move(8, ee(0.04), scissor_hand_q(0.22))
-    yield from move(15, ee(0.0))
-    yield from move(10, ee(0.0), scissor_hand_q(-squeeze_rad))
-    yield from move(round(lift_m / 0.0017), ee(lift_m))
-    yield from move(hold_steps, ee(lift_m))
+    yield from move(8, 0.04, track=track_cap)
+    yield from move(8, 0.04, scissor_hand_q(0.22), track=track_cap)
+    yield from move(15, 0.0, track=track_cap)
+    yield from move(10, 0.0, scissor_hand_q(-squeeze_rad))
+    yield from move(round(lift_m / 0.0017), lift_m)
+    yield from move(hold_steps, lift_m)
 
 
 def cap_press_turn(
     env, *, depth_m: float = 0.004, sweep_rad: float = 3.0, speed_rad_s: float = 2.0,
-    clearance_m: float = 0.015, cycles: int = 12,
+    clearance_m: float = 0.015, cycles: int = 12, resume: bool = False,
 ) -> Iterator[np.ndarray]:  # fmt: skip
     """Actions (62,) that unscrew the cap by press-and-turn regrasp cycles.
 
     Each cycle: press `depth_m` below the cap top, turn `sweep_rad` counter-clockwise
     (unscrewing), lift by `clearance_m`, turn back, re-centre on the cap. The left hand
     holds its start pose.
+
+    ``resume``: start from wherever the right hand is (another controller drove it until
+    now): first rise to `clearance_m` above the cap at the hand's current yaw, then the
+    approach turns the wrist back to the start yaw. Without it the approach starts at
+    the start yaw, as it does after a reset.
 
     It stops after `cycles` sweeps, or after the first sweep that began with the thread
     already run out: the way a person turns until the cap spins loose before lifting it.
@@ -128,7 +151,7 @@ def cap_press_turn(
     task, d = base.task, base.data
     a = hold_action(env)
     dt = base.dt
-    state = {"psi": 0.0, "top": d.xpos[task.cap] + [0.0, 0.0, 0.004]}
+    state = {"psi": hand_yaw(env) if resume else 0.0, "top": d.xpos[task.cap] + [0.0, 0.0, 0.004]}
 
     def ee(psi: float, h: float) -> np.ndarray:
         return (
@@ -149,7 +172,22 @@ def cap_press_turn(
         state["psi"] = psi
 
     n_turn = max(1, round(sweep_rad / (speed_rad_s * dt)))
-    yield from move(20, 0.0, 0.03)
+    n_approach = 20
+    if resume:  # straight up to the clearance height, then over the cap at <= 4 mm a step
+        p0, rise = a[9:12].copy(), a[9:12].copy()
+        rise[2] = max(rise[2], ee(state["psi"], clearance_m)[2])
+        for i in range(1, 7):
+            a[9:12] = p0 + (rise - p0) * i / 6
+            yield a.copy()
+        far = float(np.linalg.norm(ee(0.0, 0.03) - rise))
+        n_approach = max(n_approach, int(np.ceil(far / 0.004)))
+    yield from move(n_approach, 0.0, 0.03)
+    if resume:  # a long approach: wait (at most 1.5 s) until the hand is over the cap
+        site = base._ee_sites[1]
+        for _ in range(30):
+            if np.linalg.norm(d.site_xpos[site] - a[9:12]) < 0.002:
+                break
+            yield a.copy()
     yield from move(6, 0.0, -depth_m)
     for _ in range(cycles):
         free = not task.threaded(d)
@@ -196,6 +234,8 @@ def fingertip_brace(
     rest = steps - two_thirds
     for i in range(1, rest + 1):
         a[0:3] = approach + (touch - approach) * i / rest
+        if two_thirds == 0:  # steps < 2: no first part to close the hand in
+            a[18:40] = q
         yield a.copy()
 
 

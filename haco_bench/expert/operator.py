@@ -18,18 +18,23 @@ from haco_bench.expert.motions import hold_action
 
 class ScriptedOperator:
     """`reset()` starts the task's plan; `act(obs)` returns its next nominal action, and
-    holds the last pose once the plan is done."""
+    holds the last pose once the plan is done. ``plan`` names the task method that makes
+    the plan: ``"plan"`` (from a reset) or ``"takeover_plan"`` (from any mid-episode
+    state, where the task has one)."""
 
-    def __init__(self, env) -> None:
+    def __init__(self, env, plan: str = "plan") -> None:
         self.env = env.unwrapped
-        if not hasattr(self.env.task, "plan"):
-            raise TypeError(f"task {self.env.task.name!r} has no scripted plan (Task.plan)")
+        if plan not in ("plan", "takeover_plan"):
+            raise ValueError(f"plan must be 'plan' or 'takeover_plan', got {plan!r}")
+        if not hasattr(self.env.task, plan):
+            raise TypeError(f"task {self.env.task.name!r} has no scripted {plan} (Task.{plan})")
+        self._make_plan = getattr(self.env.task, plan)
         self._plan: Iterator[np.ndarray] | None = None
         self._last: np.ndarray | None = None
         self.phase = "idle"
 
     def reset(self) -> None:
-        self._plan = self.env.task.plan(self.env)
+        self._plan = self._make_plan(self.env)
         self._last = None
         self.phase = "plan"
 

@@ -338,6 +338,32 @@ class UnscrewCap(Task):
         if not self.threaded(env.unwrapped.data):
             yield from with_left(cap_scissor_lift(env, squeeze_rad=p.squeeze_rad), left)
 
+    def takeover_plan(self, env):
+        """The plan taken up from whatever state another controller (a policy) left: the
+        left fingertips go straight to their brace on the wall-top ring; with the thread
+        still on, the right hand rises clear at its current yaw and resumes the
+        press-and-turn cycles from the cap's state; with the thread already run out it
+        lifts the cap off at once. Used to label a policy's own states (a DAgger-style
+        expert takeover, ``haco_bench.expert.takeover``)."""
+        from haco_bench.expert.motions import (
+            bottle_brace,
+            cap_press_turn,
+            cap_scissor_lift,
+            with_left,
+        )
+
+        p = self.spec.plan
+        *_, left = bottle_brace(env, depth_m=p.brace_depth_m, radius_m=p.brace_radius_m, steps=1)
+        if self.threaded(env.unwrapped.data):
+            turn = cap_press_turn(
+                env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
+                resume=True,
+            )  # fmt: skip
+            yield from with_left(turn, left)
+        if not self.threaded(env.unwrapped.data):
+            lift = cap_scissor_lift(env, squeeze_rad=p.squeeze_rad, track_cap=True)
+            yield from with_left(lift, left)
+
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         return {
             "bottle_pos": data.xpos[self.bottle].copy(),

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from haco_bench.data import Dataset, feature_key
+from haco_bench.data import Dataset, DatasetUnion, feature_key
 from haco_bench.data.features import EXECUTED_KEY
 from haco_policy.haco.config import INTENT_DIM, HacoConfig
 from haco_policy.haco.inputs import (
@@ -51,7 +51,7 @@ class TrainingWindows:
 
     def __init__(
         self,
-        dataset: Dataset,
+        dataset: Dataset | DatasetUnion,
         config: HacoConfig,
         progress: bool = False,
         decision_weight: float = 1.0,
