@@ -67,11 +67,11 @@ class CompliantExpert:
     `last_nominal` keeps the nominal action of the last step, for recording.
     """
 
-    def __init__(self, env, params=None, plan: str = "plan") -> None:
+    def __init__(self, env, params=None, plan: str = "plan", plan_kwargs=None) -> None:
         from haco_bench.expert.compliance import ComplianceLayer
         from haco_bench.expert.operator import ScriptedOperator
 
-        self.operator = ScriptedOperator(env, plan)
+        self.operator = ScriptedOperator(env, plan, plan_kwargs)
         if params is None:  # the task's own gains (`[compliance]` in its TOML)
             import dataclasses
 

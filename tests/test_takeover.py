@@ -10,45 +10,51 @@ from haco_bench.expert.takeover import TakeoverRule, record_takeover
 
 
 def test_rule_is_seeded_and_checked():
-    rule = TakeoverRule()
+    assert TakeoverRule().draw(7) is None  # no early takeovers by default
+    rule = TakeoverRule(early_share=0.3)
     assert rule.draw(7) == rule.draw(7)
-    draws = [rule.draw(s) for s in range(400)]
-    early = [e for e, _ in draws if e is not None]
-    assert 0.2 < len(early) / len(draws) < 0.4  # early_share 0.3
-    assert all(150 <= e <= 900 for e in early)
-    assert all(0 <= d <= 200 for _, d in draws)
-    assert len({d for _, d in draws}) > 50
+    early = [e for e in map(rule.draw, range(400)) if e is not None]
+    assert 0.2 < len(early) / 400 < 0.4 and all(150 <= e <= 900 for e in early)
     with pytest.raises(ValueError, match="early_share"):
         TakeoverRule(early_share=1.5)
     with pytest.raises(ValueError, match="step counts"):
         TakeoverRule(early_steps=(300, 200))
+    with pytest.raises(ValueError, match="press detection"):
+        TakeoverRule(hand="middle")
 
 
-def test_expert_resumes_mid_turn_and_lifts_at_once_after_the_release():
+def test_expert_resumes_mid_turn():
     """Driven by the expert itself until step 300, in the middle of a sweep, a fresh
-    expert takes over, rises, re-centres and finishes; taking over at the release, it
-    lifts the cap off without another sweep."""
+    expert takes over, rises, re-centres and finishes the turning and the lift."""
     mid = TakeoverRule(early_share=1.0, early_steps=(300, 300))
     frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert", rule=mid)
     assert meta["takeover_step"] == 300 and meta["released_at"] is None
-    assert meta["success"], meta
+    assert meta["success"] and not meta["lift_now"], meta
     assert meta["steps"] == len(frames) > 300  # the rest of the turning, then the lift
     assert {"action", "action.nominal", "observation.state_next"} <= set(frames[0])
 
-    at_release = TakeoverRule(early_share=0.0, after_max=0)
-    frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert", rule=at_release)
-    assert meta["success"], meta
-    assert meta["takeover_step"] == meta["released_at"] is not None
-    # the scissor lift alone: 8 + 8 + 15 + 10 steps to the grasp, then the lift
-    assert len(frames) < 120
+
+def test_takeover_at_the_end_of_the_free_sweep_lifts_at_once():
+    """The driving expert's first press that began with the thread out is its free sweep;
+    when it ends, the taking-over expert lifts the cap off without another sweep. Taking
+    over at the release instead (after_max 0), it sweeps the loose cap once first."""
+    frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert")
+    assert meta["success"] and meta["lift_now"], meta
+    assert meta["takeover_step"] > meta["released_at"] + 60  # a whole sweep in between
+    assert len(frames) < 100  # the scissor lift alone: 41 steps to the grasp, then up
     hand = np.stack([f["action.nominal"][40:62] for f in frames])
-    assert hand[:, 10].max() == pytest.approx(0.22)  # the middle finger spreads at once
+    assert hand[:20, 10].max() == pytest.approx(0.22)  # the middle finger spreads at once
+
+    frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert",
+                                   rule=TakeoverRule(after_max=0))  # fmt: skip
+    assert meta["success"] and not meta["lift_now"], meta
+    assert meta["takeover_step"] == meta["released_at"]
+    assert len(frames) > 120  # approach, a free sweep (75 steps), the lift
 
 
 def test_a_policy_that_ends_the_episode_records_nothing():
-    rule = TakeoverRule(early_share=0.0, after_max=10_000)
-    assert rule.draw(3)[1] > 300  # the expert lifts the cap well before that delay is up
-    frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert", rule=rule)
+    never = TakeoverRule(after_max=10_000, press_n=1000.0)
+    frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert", rule=never)
     assert frames == [] and meta["takeover_step"] is None and not meta["success"]
     assert meta["failure"] == "policy ended the episode: success"
 

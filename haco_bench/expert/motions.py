@@ -173,16 +173,18 @@ def cap_press_turn(
 
     n_turn = max(1, round(sweep_rad / (speed_rad_s * dt)))
     n_approach = 20
+    far = 0.0
     if resume:  # straight up to the clearance height, then over the cap at <= 4 mm a step
         p0, rise = a[9:12].copy(), a[9:12].copy()
         rise[2] = max(rise[2], ee(state["psi"], clearance_m)[2])
-        for i in range(1, 7):
-            a[9:12] = p0 + (rise - p0) * i / 6
+        n_rise = int(np.ceil((rise[2] - p0[2]) / 0.003))  # none when already above
+        for i in range(1, n_rise + 1):
+            a[9:12] = p0 + (rise - p0) * i / n_rise
             yield a.copy()
         far = float(np.linalg.norm(ee(0.0, 0.03) - rise))
         n_approach = max(n_approach, int(np.ceil(far / 0.004)))
     yield from move(n_approach, 0.0, 0.03)
-    if resume:  # a long approach: wait (at most 1.5 s) until the hand is over the cap
+    if far > 0.05:  # a long approach: wait (at most 1.5 s) until the hand is over the cap
         site = base._ee_sites[1]
         for _ in range(30):
             if np.linalg.norm(d.site_xpos[site] - a[9:12]) < 0.002:

@@ -20,21 +20,22 @@ class ScriptedOperator:
     """`reset()` starts the task's plan; `act(obs)` returns its next nominal action, and
     holds the last pose once the plan is done. ``plan`` names the task method that makes
     the plan: ``"plan"`` (from a reset) or ``"takeover_plan"`` (from any mid-episode
-    state, where the task has one)."""
+    state, where the task has one), called with ``plan_kwargs``."""
 
-    def __init__(self, env, plan: str = "plan") -> None:
+    def __init__(self, env, plan: str = "plan", plan_kwargs: dict | None = None) -> None:
         self.env = env.unwrapped
         if plan not in ("plan", "takeover_plan"):
             raise ValueError(f"plan must be 'plan' or 'takeover_plan', got {plan!r}")
         if not hasattr(self.env.task, plan):
             raise TypeError(f"task {self.env.task.name!r} has no scripted {plan} (Task.{plan})")
         self._make_plan = getattr(self.env.task, plan)
+        self._plan_kwargs = dict(plan_kwargs or {})
         self._plan: Iterator[np.ndarray] | None = None
         self._last: np.ndarray | None = None
         self.phase = "idle"
 
     def reset(self) -> None:
-        self._plan = self._make_plan(self.env)
+        self._plan = self._make_plan(self.env, **self._plan_kwargs)
         self._last = None
         self.phase = "plan"
 

@@ -10,16 +10,27 @@ the task's ``takeover_plan`` (it resumes from any state) and only the expert's s
 recorded, as ordinary dataset frames. Intervention data of this kind is what HG-DAgger
 (Kelly et al., ICRA 2019) collects from a human.
 
-The takeover step (:class:`TakeoverRule`), drawn per attempt from a generator seeded with
-the attempt's seed, so an attempt is as reproducible as an expert episode:
-- with probability ``early_share``, a step drawn uniformly from ``early_steps``: states
-  from anywhere along the policy's own path, labelled by the expert;
-- otherwise ``0 .. after_max`` steps after the policy first reaches ``milestone`` progress
-  (UnscrewCap: 0.8 is the thread running out): the policy's states around the decision it
-  misses.
-If the policy reaches the spec's step limit first, the expert takes over there. An
-attempt whose policy part ends the episode (a failure, or a success) records nothing.
-The expert gets ``extra_steps`` beyond the spec's limit to finish.
+The takeover step (:class:`TakeoverRule`), the same for every run of an attempt:
+- after the policy first reaches ``milestone`` progress (UnscrewCap: 0.8 is the thread
+  running out), at the end of its first press that *began* after it: the moment the
+  expert decides to lift, on the policy's own states. The expert then finishes with
+  ``lift_now``: it lifts the cap off at once;
+- if no such press has ended ``after_max`` steps after the milestone, there, and the
+  expert resumes its usual cycle (one free sweep, then the lift);
+- with probability ``early_share`` (drawn from a generator seeded with the attempt's
+  seed), at a uniform step in ``early_steps`` before the milestone: states from anywhere
+  along the policy's path, labelled by the expert resuming its press-and-turn cycles.
+If the policy reaches the spec's step limit first, the expert takes over there. A press
+is the ``hand``'s fingertip forces summing to at least ``press_n`` for at least
+``min_press_steps`` steps; it ends when they stay below for ``release_steps`` steps. An attempt whose policy part ends the episode (a
+failure, or a success) records nothing. The expert gets ``extra_steps`` beyond the spec's
+limit to finish.
+
+Why the press rule: labelling the policy's states right after the thread runs out with
+"lift now" (an earlier version: a random 0–200 step delay) taught the policy to lift
+from threaded states that look the same, early in the episode (11 strips in 50
+validation episodes, against 1). The end of a press that began free carries the cue the
+expert's demonstrations give: the index pad slack while the hand turns a loose cap.
 """
 
 from __future__ import annotations
@@ -43,9 +54,13 @@ class TakeoverRule:
 
     milestone: float = 0.8
     after_max: int = 200
-    early_share: float = 0.3
+    early_share: float = 0.0
     early_steps: tuple[int, int] = (150, 900)
     extra_steps: int = 500
+    hand: str = "right"
+    press_n: float = 1.0
+    release_steps: int = 2
+    min_press_steps: int = 10
 
     def __post_init__(self) -> None:
         lo, hi = self.early_steps
@@ -55,14 +70,47 @@ class TakeoverRule:
             )
         if not (0 <= self.after_max and 1 <= lo <= hi and self.extra_steps >= 1):
             raise ValueError(f"takeover step counts out of range: {self}")
+        if (
+            self.hand not in C.SIDES
+            or not self.press_n > 0
+            or self.release_steps < 1
+            or self.min_press_steps < 1
+        ):
+            raise ValueError(f"takeover press detection out of range: {self}")
 
-    def draw(self, seed: int) -> tuple[int | None, int]:
-        """(early takeover step or None, delay after the milestone) for attempt ``seed``."""
+    def draw(self, seed: int) -> int | None:
+        """The early takeover step of attempt ``seed``, or None."""
         rng = np.random.default_rng([int(seed), TAKEOVER_STREAM])
         early = bool(rng.random() < self.early_share)
         step = int(rng.integers(self.early_steps[0], self.early_steps[1] + 1))
-        delay = int(rng.integers(0, self.after_max + 1))
-        return (step if early else None), delay
+        return step if early else None
+
+
+class _PressWatch:
+    """Finds the end of the first press that begins after the milestone."""
+
+    def __init__(self, rule: TakeoverRule) -> None:
+        self.rule = rule
+        self.pads = slice(0, 5) if rule.hand == C.SIDES[0] else slice(5, 10)
+        self.pressing, self.below, self.began_after, self.steps = False, 0, False, 0
+
+    def update(self, fingertip_force: np.ndarray, after_milestone: bool) -> bool:
+        """Feed one step; True at the step a press that began after the milestone and
+        lasted ``min_press_steps`` ended (shorter contacts are brushes, not presses)."""
+        pressed = float(np.sum(fingertip_force[self.pads])) >= self.rule.press_n
+        if pressed:
+            if not self.pressing:
+                self.began_after, self.steps = after_milestone, 0
+            self.pressing, self.below = True, 0
+            self.steps += 1
+            return False
+        if not self.pressing:
+            return False
+        self.below += 1
+        if self.below < self.rule.release_steps:
+            return False
+        self.pressing = False
+        return self.began_after and self.steps >= self.rule.min_press_steps
 
 
 def record_takeover(
@@ -79,7 +127,8 @@ def record_takeover(
     """Roll out ``policy`` until the takeover step, then the expert; returns ``(frames,
     meta)`` as :func:`~haco_bench.expert.recorder.record_episode` does, with the expert's
     frames only. ``meta`` also holds ``takeover_step`` (None when the policy's part
-    ended the episode) and ``released_at`` (the step the milestone was reached, or None).
+    ended the episode), ``released_at`` (the step the milestone was reached, or None) and
+    ``lift_now`` (the takeover came at the end of a press after the milestone).
     ``mode`` must be ``"expert"`` and ``noise`` None: the takeover labels are the
     compliant expert's, undisturbed."""
     import torch
@@ -94,14 +143,16 @@ def record_takeover(
     if not policy:
         raise ValueError("record_takeover needs the policy that drives before the takeover")
     t0 = time.perf_counter()
-    early, delay = rule.draw(seed)
+    early = rule.draw(seed)
     env = make_env(task_name, cameras, image_size)  # to read the spec's step limit
     limit = max_steps or env.unwrapped.task.spec.max_episode_steps
     env.close()
     env = make_env(task_name, cameras, image_size, limit + rule.extra_steps)
     frames: list[dict[str, np.ndarray]] = []
     takeover = milestone_at = None
+    lift_now = False
     info: dict[str, Any] = {}
+    watch = _PressWatch(rule)
     try:
         np.random.seed(int(seed) % 2**32)
         torch.manual_seed(int(seed))
@@ -116,12 +167,16 @@ def record_takeover(
                 break
             if milestone_at is None and info["progress"] >= rule.milestone:
                 milestone_at = t + 1
-            due = early if milestone_at is None else min(milestone_at + delay, early or limit)
+            ended = watch.update(info["fingertip_force"], milestone_at is not None)
+            if milestone_at is not None and ended:
+                lift_now = True
+                break
+            due = early if milestone_at is None else milestone_at + rule.after_max
             if due is not None and t + 1 >= due:
                 break
         if not done:
             takeover = t + 1
-            expert = CompliantExpert(env, plan="takeover_plan")
+            expert = CompliantExpert(env, plan="takeover_plan", plan_kwargs={"lift_now": lift_now})
             expert.reset()
             while not done:
                 action = np.asarray(expert.act(obs), dtype=np.float32)
@@ -148,5 +203,6 @@ def record_takeover(
         "wall_s": time.perf_counter() - t0,
         "takeover_step": takeover,
         "released_at": milestone_at,
+        "lift_now": lift_now,
     }
     return frames, meta

@@ -338,13 +338,13 @@ class UnscrewCap(Task):
         if not self.threaded(env.unwrapped.data):
             yield from with_left(cap_scissor_lift(env, squeeze_rad=p.squeeze_rad), left)
 
-    def takeover_plan(self, env):
+    def takeover_plan(self, env, lift_now: bool = False):
         """The plan taken up from whatever state another controller (a policy) left: the
-        left fingertips go straight to their brace on the wall-top ring; with the thread
-        still on, the right hand rises clear at its current yaw and resumes the
-        press-and-turn cycles from the cap's state; with the thread already run out it
-        lifts the cap off at once. Used to label a policy's own states (a DAgger-style
-        expert takeover, ``haco_bench.expert.takeover``)."""
+        left fingertips go straight to their brace on the wall-top ring; the right hand
+        rises clear at its current yaw and resumes the press-and-turn cycles from the
+        cap's state (with the thread already out: one free sweep, then the lift), or with
+        ``lift_now`` and the thread out lifts the cap off at once. Used to label a
+        policy's own states (a DAgger-style expert takeover, ``haco_bench.expert.takeover``)."""
         from haco_bench.expert.motions import (
             bottle_brace,
             cap_press_turn,
@@ -354,7 +354,7 @@ class UnscrewCap(Task):
 
         p = self.spec.plan
         *_, left = bottle_brace(env, depth_m=p.brace_depth_m, radius_m=p.brace_radius_m, steps=1)
-        if self.threaded(env.unwrapped.data):
+        if self.threaded(env.unwrapped.data) or not lift_now:
             turn = cap_press_turn(
                 env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
                 resume=True,
