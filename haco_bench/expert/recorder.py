@@ -115,7 +115,6 @@ def record_episode(
     env's failure reason, ``"timeout"`` when the episode was truncated without success,
     and None on success. ``noise`` is ``(arm_m, hand_rad)`` of :class:`ActionNoise`, or None.
     """
-    from haco_bench.data import step_frame
     from haco_policy import load_policy
 
     if mode not in MODES:
@@ -123,27 +122,13 @@ def record_episode(
     t0 = time.perf_counter()
     disturb = None if noise is None else ActionNoise(*noise, seed=int(seed))
     env = make_env(task_name, cameras, image_size, max_steps)
-    frames: list[dict[str, np.ndarray]] = []
     try:
         obs, info = env.reset(seed=int(seed))
         policy = load_policy(mode, env=env)
         policy.reset()
-        done = False
-        while not done:
-            action = np.asarray(policy.act(obs), dtype=np.float32)
-            nominal = action if mode == "expert-nominal" else policy.last_nominal
-            executed = action if disturb is None else disturb(action)
-            nxt, _, terminated, truncated, info = env.step(executed)
-            frames.append(
-                step_frame(
-                    obs,
-                    action=action,
-                    action_nominal=nominal,
-                    state_next=nxt["state"],
-                    action_executed=None if disturb is None else executed,
-                )
-            )
-            obs, done = nxt, terminated or truncated
+        frames, info = record_steps(
+            env, obs, policy, nominal_only=mode == "expert-nominal", disturb=disturb
+        )
     finally:
         env.close()
     success = bool(info.get("success", False))
@@ -156,3 +141,33 @@ def record_episode(
         "wall_s": time.perf_counter() - t0,
     }
     return frames, meta
+
+
+def record_steps(
+    env, obs, expert, *, nominal_only: bool = False, disturb: ActionNoise | None = None
+) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
+    """Step ``env`` from ``obs`` with ``expert`` until the episode ends; returns the
+    recorded frames and the last step's info. ``nominal_only``: the expert has no
+    ``last_nominal`` (its action is the nominal one); ``disturb``: the DART noise the
+    executed command gets."""
+    from haco_bench.data import step_frame
+
+    frames: list[dict[str, np.ndarray]] = []
+    info: dict[str, Any] = {}
+    done = False
+    while not done:
+        action = np.asarray(expert.act(obs), dtype=np.float32)
+        nominal = action if nominal_only else expert.last_nominal
+        executed = action if disturb is None else disturb(action)
+        nxt, _, terminated, truncated, info = env.step(executed)
+        frames.append(
+            step_frame(
+                obs,
+                action=action,
+                action_nominal=nominal,
+                state_next=nxt["state"],
+                action_executed=None if disturb is None else executed,
+            )
+        )
+        obs, done = nxt, terminated or truncated
+    return frames, info

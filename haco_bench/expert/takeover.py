@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from haco_bench.expert.recorder import TIMEOUT, make_env
+from haco_bench.expert.recorder import TIMEOUT, make_env, record_steps
 from haco_bench.sim import constants as C
 
 TAKEOVER_STREAM = 0x7A4E  # second word of the takeover rule's seed (the first: the episode seed)
@@ -133,7 +133,6 @@ def record_takeover(
     compliant expert's, undisturbed."""
     import torch
 
-    from haco_bench.data import step_frame
     from haco_bench.eval.episode import policy_kwargs
     from haco_policy import load_policy
     from haco_policy.api import CompliantExpert
@@ -178,16 +177,7 @@ def record_takeover(
             takeover = t + 1
             expert = CompliantExpert(env, plan="takeover_plan", plan_kwargs={"lift_now": lift_now})
             expert.reset()
-            while not done:
-                action = np.asarray(expert.act(obs), dtype=np.float32)
-                nxt, _, terminated, truncated, info = env.step(action)
-                frames.append(
-                    step_frame(
-                        obs, action=action, action_nominal=expert.last_nominal,
-                        state_next=nxt["state"],
-                    )
-                )  # fmt: skip
-                obs, done = nxt, terminated or truncated
+            frames, info = record_steps(env, obs, expert)
     finally:
         env.close()
     success = takeover is not None and bool(info.get("success", False))
