@@ -43,6 +43,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _collect(args: argparse.Namespace) -> int:
     from haco_bench.collect import collect
+    from haco_bench.expert.takeover import TakeoverRule
 
     command = ["haco-bench", "collect", "--task", args.task, "--episodes", str(args.episodes)]
     command += ["--out", args.out, "--workers", str(args.workers), "--mode", args.mode]
@@ -52,6 +53,7 @@ def _collect(args: argparse.Namespace) -> int:
     noise = args.action_noise
     command += [] if noise is None else ["--action-noise", *map(str, noise)]
     command += [] if args.takeover is None else ["--takeover", args.takeover]
+    command += ["--takeover-at", args.takeover_at] if args.takeover_at != "press-end" else []
     try:
         res = collect(
             args.task,
@@ -65,6 +67,7 @@ def _collect(args: argparse.Namespace) -> int:
             max_steps=args.max_steps,
             noise=noise,
             takeover=args.takeover,
+            takeover_rule=TakeoverRule(at_press_start=args.takeover_at == "press-start"),
             progress=not args.no_progress,
             command=command,
         )
@@ -213,6 +216,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="DAgger-style: POLICY (a checkpoint directory) drives each attempt until "
                         "a seeded takeover step, then the expert continues and only its steps "
                         "are recorded (haco_bench.expert.takeover)")  # fmt: skip
+    p.add_argument("--takeover-at", choices=["press-end", "press-start"], default="press-end",
+                   help="after the release, take over at the end of the policy's first press "
+                        "and lift, or 10 steps into it and finish that sweep, then lift")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
     sub.add_parser(

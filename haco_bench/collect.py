@@ -197,7 +197,7 @@ def _reconcile(root: Path, attempts: list[dict[str, Any]], written: dict[int, in
     ]
 
 
-def _check_takeover(policy: str, env, mode: str, noise) -> dict[str, Any]:
+def _check_takeover(policy: str, env, mode: str, noise, rule: TakeoverRule) -> dict[str, Any]:
     """The ``takeover`` entry of the collect config; CollectError if it cannot run."""
     from haco_policy.api import checkpoint_config
 
@@ -211,8 +211,8 @@ def _check_takeover(policy: str, env, mode: str, noise) -> dict[str, Any]:
         sha = checkpoint_config(policy).get("weights_sha256")
     except HacoError as err:
         raise CollectError(f"--takeover {policy!r}: {err}") from None
-    rule = json.loads(json.dumps(dataclasses.asdict(TakeoverRule())))  # as a resume reads it
-    return {"policy": str(policy), "weights_sha256": sha, "rule": rule}
+    as_read = json.loads(json.dumps(dataclasses.asdict(rule)))  # as a resume reads it
+    return {"policy": str(policy), "weights_sha256": sha, "rule": as_read}
 
 
 # ---------------------------------------------------------------------------------- lock
@@ -253,6 +253,7 @@ def collect(
     max_steps: int | None = None,
     noise: Sequence[float] | None = None,
     takeover: str | None = None,
+    takeover_rule: TakeoverRule | None = None,
     progress: bool = True,
     command: Sequence[str] | None = None,
     recorder: Recorder = record_episode,
@@ -265,7 +266,7 @@ def collect(
     DART-style (:class:`~haco_bench.expert.recorder.ActionNoise`; the frames keep the
     expert's own command as ``action``). ``takeover``: a checkpoint directory that drives
     each attempt until the expert takes over (:mod:`haco_bench.expert.takeover`; only the
-    expert's steps are recorded). ``recorder`` must be a picklable top-level function with
+    expert's steps are recorded) under ``takeover_rule`` (default ``TakeoverRule()``). ``recorder`` must be a picklable top-level function with
     :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook; with
     ``takeover`` it also gets the policy).
     """
@@ -305,8 +306,9 @@ def collect(
     cameras = tuple(C.CAMERAS) if images else ()
     env = HACoEnv(task=task, cameras=cameras, image_size=image_size)
     spec = env.task.spec
+    rule = takeover_rule or TakeoverRule()
     if takeover is not None:
-        takeover_config = _check_takeover(takeover, env, mode, noise)
+        takeover_config = _check_takeover(takeover, env, mode, noise, rule)
         if recorder is record_episode:
             recorder = record_takeover
     features = build_features(env.observation_space, executed=noise is not None)
@@ -357,7 +359,7 @@ def collect(
                 image_size,
                 config["max_steps"],
                 noise,
-                *([] if takeover is None else [str(takeover)]),
+                *([] if takeover is None else [str(takeover), rule]),
             )
             for i in range(done_before, episodes)
         ]

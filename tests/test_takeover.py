@@ -52,6 +52,20 @@ def test_takeover_at_the_end_of_the_free_sweep_lifts_at_once():
     assert len(frames) > 120  # approach, a free sweep (75 steps), the lift
 
 
+def test_takeover_early_in_the_free_sweep_finishes_it_then_lifts():
+    """at_press_start: 10 steps into the driving expert's free sweep the expert takes
+    over, turns on to the sweep's end without lifting the hand off the cap, and lifts."""
+    rule = TakeoverRule(at_press_start=True)
+    frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert", rule=rule)
+    assert meta["success"] and meta["lift_now"], meta
+    late = record_takeover("unscrew_cap", 3, cameras=(), policy="expert")[1]["takeover_step"]
+    assert meta["released_at"] < meta["takeover_step"] < late
+    yaw = [f["action.nominal"][12:18] for f in frames]
+    assert not np.allclose(yaw[0], yaw[10])  # the wrist goes on turning first
+    hand = np.stack([f["action.nominal"][40:62] for f in frames])
+    assert hand[:10, 10].max() < 0.1 < hand[:, 10].max()  # the spread comes after
+
+
 def test_a_policy_that_ends_the_episode_records_nothing():
     never = TakeoverRule(after_max=10_000, press_n=1000.0)
     frames, meta = record_takeover("unscrew_cap", 3, cameras=(), policy="expert", rule=never)

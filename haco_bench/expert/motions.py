@@ -127,6 +127,7 @@ def cap_scissor_lift(
 def cap_press_turn(
     env, *, depth_m: float = 0.004, sweep_rad: float = 3.0, speed_rad_s: float = 2.0,
     clearance_m: float = 0.015, cycles: int = 12, resume: bool = False,
+    continue_sweep: bool = False,
 ) -> Iterator[np.ndarray]:  # fmt: skip
     """Actions (62,) that unscrew the cap by press-and-turn regrasp cycles.
 
@@ -137,7 +138,9 @@ def cap_press_turn(
     ``resume``: start from wherever the right hand is (another controller drove it until
     now): first rise to `clearance_m` above the cap at the hand's current yaw, then the
     approach turns the wrist back to the start yaw. Without it the approach starts at
-    the start yaw, as it does after a reset.
+    the start yaw, as it does after a reset. ``continue_sweep``: the hand is pressing
+    the cap already (another controller began the press): no approach, the first sweep
+    goes on from the hand's current yaw to `sweep_rad`.
 
     It stops after `cycles` sweeps, or after the first sweep that began with the thread
     already run out: the way a person turns until the cap spins loose before lifting it.
@@ -151,7 +154,8 @@ def cap_press_turn(
     task, d = base.task, base.data
     a = hold_action(env)
     dt = base.dt
-    state = {"psi": hand_yaw(env) if resume else 0.0, "top": d.xpos[task.cap] + [0.0, 0.0, 0.004]}
+    psi0 = hand_yaw(env) if resume or continue_sweep else 0.0
+    state = {"psi": psi0, "top": d.xpos[task.cap] + [0.0, 0.0, 0.004]}
 
     def ee(psi: float, h: float) -> np.ndarray:
         return (
@@ -183,17 +187,22 @@ def cap_press_turn(
             yield a.copy()
         far = float(np.linalg.norm(ee(0.0, 0.03) - rise))
         n_approach = max(n_approach, int(np.ceil(far / 0.004)))
-    yield from move(n_approach, 0.0, 0.03)
+    if not continue_sweep:
+        yield from move(n_approach, 0.0, 0.03)
     if far > 0.05:  # a long approach: wait (at most 1.5 s) until the hand is over the cap
         site = base._ee_sites[1]
         for _ in range(30):
             if np.linalg.norm(d.site_xpos[site] - a[9:12]) < 0.002:
                 break
             yield a.copy()
-    yield from move(6, 0.0, -depth_m)
-    for _ in range(cycles):
+    if not continue_sweep:
+        yield from move(6, 0.0, -depth_m)
+    for k in range(cycles):
         free = not task.threaded(d)
-        yield from move(n_turn, sweep_rad, -depth_m)
+        n = n_turn
+        if continue_sweep and k == 0:  # the rest of the sweep the hand is in
+            n = max(1, round((sweep_rad - psi0) / (speed_rad_s * dt)))
+        yield from move(n, sweep_rad, -depth_m)
         if free:
             return
         yield from move(4, sweep_rad, clearance_m)

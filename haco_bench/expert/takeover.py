@@ -61,6 +61,7 @@ class TakeoverRule:
     press_n: float = 1.0
     release_steps: int = 2
     min_press_steps: int = 10
+    at_press_start: bool = False
 
     def __post_init__(self) -> None:
         lo, hi = self.early_steps
@@ -111,6 +112,10 @@ class _PressWatch:
             return False
         self.pressing = False
         return self.began_after and self.steps >= self.rule.min_press_steps
+
+    def started(self) -> bool:
+        """A press that began after the milestone has lasted ``min_press_steps`` so far."""
+        return self.pressing and self.began_after and self.steps == self.rule.min_press_steps
 
 
 def record_takeover(
@@ -167,7 +172,7 @@ def record_takeover(
             if milestone_at is None and info["progress"] >= rule.milestone:
                 milestone_at = t + 1
             ended = watch.update(info["fingertip_force"], milestone_at is not None)
-            if milestone_at is not None and ended:
+            if milestone_at is not None and (watch.started() if rule.at_press_start else ended):
                 lift_now = True
                 break
             due = early if milestone_at is None else milestone_at + rule.after_max
@@ -175,7 +180,9 @@ def record_takeover(
                 break
         if not done:
             takeover = t + 1
-            expert = CompliantExpert(env, plan="takeover_plan", plan_kwargs={"lift_now": lift_now})
+            in_press = lift_now and rule.at_press_start
+            kwargs = {"lift_now": lift_now and not in_press, "in_press": in_press}
+            expert = CompliantExpert(env, plan="takeover_plan", plan_kwargs=kwargs)
             expert.reset()
             frames, info = record_steps(env, obs, expert)
     finally:

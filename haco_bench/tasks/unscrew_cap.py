@@ -338,12 +338,13 @@ class UnscrewCap(Task):
         if not self.threaded(env.unwrapped.data):
             yield from with_left(cap_scissor_lift(env, squeeze_rad=p.squeeze_rad), left)
 
-    def takeover_plan(self, env, lift_now: bool = False):
+    def takeover_plan(self, env, lift_now: bool = False, in_press: bool = False):
         """The plan taken up from whatever state another controller (a policy) left: the
         left fingertips go straight to their brace on the wall-top ring; the right hand
         rises clear at its current yaw and resumes the press-and-turn cycles from the
         cap's state (with the thread already out: one free sweep, then the lift), or with
-        ``lift_now`` and the thread out lifts the cap off at once. Used to label a
+        ``lift_now`` and the thread out lifts the cap off at once; ``in_press``: the hand
+        is pressing the cap, and the sweep goes on from there (no rise). Used to label a
         policy's own states (a DAgger-style expert takeover, ``haco_bench.expert.takeover``)."""
         from haco_bench.expert.motions import (
             bottle_brace,
@@ -357,7 +358,7 @@ class UnscrewCap(Task):
         if self.threaded(env.unwrapped.data) or not lift_now:
             turn = cap_press_turn(
                 env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
-                resume=True,
+                resume=not in_press, continue_sweep=in_press,
             )  # fmt: skip
             yield from with_left(turn, left)
         if not self.threaded(env.unwrapped.data):
