@@ -266,7 +266,8 @@ def collect(
     DART-style (:class:`~haco_bench.expert.recorder.ActionNoise`; the frames keep the
     expert's own command as ``action``). ``takeover``: a checkpoint directory that drives
     each attempt until the expert takes over (:mod:`haco_bench.expert.takeover`; only the
-    expert's steps are recorded) under ``takeover_rule`` (default ``TakeoverRule()``). ``recorder`` must be a picklable top-level function with
+    expert's steps are recorded) under ``takeover_rule`` (default ``TakeoverRule()``).
+    ``recorder`` must be a picklable top-level function with
     :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook; with
     ``takeover`` it also gets the policy).
     """

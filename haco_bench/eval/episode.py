@@ -60,7 +60,7 @@ def policy_kwargs(
     return extra if policy in BUILTIN_POLICIES else {"device": device} | extra
 
 
-def _seed_globals(seed: int, policy: str) -> None:
+def seed_globals(seed: int, policy: str) -> None:
     """Seed numpy's and torch's global generators. torch is imported first for every
     policy that may use it: seeding only an already imported torch left the first episode
     of each worker process unseeded, so results depended on how episodes met workers."""
@@ -97,7 +97,7 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
     torques: list[np.ndarray] = []
     success, failure, error, info = False, None, None, {}
     try:
-        _seed_globals(job.seed, job.policy)
+        seed_globals(job.seed, job.policy)
         obs, info = env.reset(seed=int(job.seed))
         try:
             kwargs = policy_kwargs(job.policy, job.seed, job.device, job.inference)

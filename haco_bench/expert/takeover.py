@@ -22,9 +22,11 @@ The takeover step (:class:`TakeoverRule`), the same for every run of an attempt:
   along the policy's path, labelled by the expert resuming its press-and-turn cycles.
 If the policy reaches the spec's step limit first, the expert takes over there. A press
 is the ``hand``'s fingertip forces summing to at least ``press_n`` for at least
-``min_press_steps`` steps; it ends when they stay below for ``release_steps`` steps. An attempt whose policy part ends the episode (a
-failure, or a success) records nothing. The expert gets ``extra_steps`` beyond the spec's
-limit to finish.
+``min_press_steps`` steps; it ends when they stay below for ``release_steps`` steps. With
+``at_press_start`` the takeover comes ``min_press_steps`` into that press instead, and the
+expert finishes the sweep before the lift. An attempt whose policy part ends the episode
+(a failure, or a success) records nothing. The expert gets ``extra_steps`` beyond the
+spec's limit to finish.
 
 Why the press rule: labelling the policy's states right after the thread runs out with
 "lift now" (an earlier version: a random 0–200 step delay) taught the policy to lift
@@ -88,7 +90,8 @@ class TakeoverRule:
 
 
 class _PressWatch:
-    """Finds the end of the first press that begins after the milestone."""
+    """Follows the presses: when one that began after the milestone has lasted
+    ``min_press_steps`` (``started``) and when it ends (``update``)."""
 
     def __init__(self, rule: TakeoverRule) -> None:
         self.rule = rule
@@ -136,9 +139,8 @@ def record_takeover(
     ``lift_now`` (the takeover came at the end of a press after the milestone).
     ``mode`` must be ``"expert"`` and ``noise`` None: the takeover labels are the
     compliant expert's, undisturbed."""
-    import torch
-
-    from haco_bench.eval.episode import policy_kwargs
+    from haco_bench.eval.episode import policy_kwargs, seed_globals
+    from haco_bench.tasks import task_class
     from haco_policy import load_policy
     from haco_policy.api import CompliantExpert
 
@@ -148,9 +150,7 @@ def record_takeover(
         raise ValueError("record_takeover needs the policy that drives before the takeover")
     t0 = time.perf_counter()
     early = rule.draw(seed)
-    env = make_env(task_name, cameras, image_size)  # to read the spec's step limit
-    limit = max_steps or env.unwrapped.task.spec.max_episode_steps
-    env.close()
+    limit = max_steps or task_class(task_name)().spec.max_episode_steps
     env = make_env(task_name, cameras, image_size, limit + rule.extra_steps)
     frames: list[dict[str, np.ndarray]] = []
     takeover = milestone_at = None
@@ -158,8 +158,7 @@ def record_takeover(
     info: dict[str, Any] = {}
     watch = _PressWatch(rule)
     try:
-        np.random.seed(int(seed) % 2**32)
-        torch.manual_seed(int(seed))
+        seed_globals(int(seed), policy)  # as `haco-bench evaluate` seeds an episode
         obs, info = env.reset(seed=int(seed))
         driver = load_policy(policy, env=env, **policy_kwargs(policy, int(seed), "cpu"))
         driver.reset()
