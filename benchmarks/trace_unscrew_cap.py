@@ -1,0 +1,158 @@
+"""Trace one UnscrewCap episode step by step: presses, the release, lift attempts.
+
+The episode is the one ``haco-bench evaluate --seed SEED --episodes 1`` runs for POLICY
+(the same env, the same seeding order: numpy's and torch's global generators, then the
+env reset, then the policy), so a failure in a result JSON can be replayed and read.
+Cameras are on at ``--image-size`` (evaluate's default, 128: a learned policy's
+trajectory depends on it).
+
+Every ``--every`` steps a line gives the thread state, turns, the right hand's yaw psi
+(``motions.hand_yaw``: a sweep runs it from 0 to about 3 rad), its EE height, the right
+index/middle pad midpoint's horizontal offset from the cap axis and its height above the
+cap's origin, both pads' forces, and the index/middle MCP_AA commands (a scissor spread
+for the lift drives them apart, index below -0.1 rad). The summary lists every press of
+the cap (index + middle pad force above 1 N, gaps up to 2 steps) with whether the thread
+held when it began, its median EE height and pad forces, and every lift attempt (a
+spread) with the lowest pad height it reached and the largest offset from the cap while
+spread. The expert's free sweep, for instance, presses about 3 mm lower than its
+threaded sweeps, with the index pad nearly slack; its grasp closes with the pads at the
+cap's origin height, on its axis.
+
+    python benchmarks/trace_unscrew_cap.py --policy assets/policies/haco-unscrew-cap --seed 500000
+    python benchmarks/trace_unscrew_cap.py --policy expert --seed 500000 --every 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from haco_bench.cli import _inference_overrides  # noqa: E402
+from haco_bench.eval.episode import policy_kwargs, seed_globals  # noqa: E402
+from haco_bench.expert.motions import hand_yaw  # noqa: E402
+from haco_bench.expert.recorder import TIMEOUT, make_env  # noqa: E402
+from haco_bench.sim import constants as C  # noqa: E402
+from haco_policy import load_policy  # noqa: E402
+
+R_INDEX, R_MIDDLE = 6, 7  # right index / middle in C.PAD_GEOMS order
+AA_INDEX, AA_MIDDLE = 40 + 6, 40 + 10  # their MCP_AA targets inside the action
+SPREAD_RAD = -0.1  # index MCP_AA command below this: a scissor spread (the lift)
+PRESS_N = 1.0  # index + middle pad force above this: the hand presses the cap
+GAP_STEPS = 2  # a press survives force dips this long
+
+
+def segments(flags: np.ndarray, gap: int) -> list[tuple[int, int]]:
+    """(start, end) index pairs (end inclusive) of the True runs, bridging gaps <= gap."""
+    runs: list[list[int]] = []
+    for t in np.flatnonzero(flags):
+        if runs and t - runs[-1][1] <= gap + 1:
+            runs[-1][1] = int(t)
+        else:
+            runs.append([int(t), int(t)])
+    return [(a, b) for a, b in runs]
+
+
+def trace(policy: str, seed: int, inference: dict | None, image_size: int, every: int) -> dict:
+    env = make_env("unscrew_cap", C.CAMERAS, image_size, None)
+    base = env.unwrapped
+    task = base.task
+    sites = [
+        mujoco.mj_name2id(base.model, mujoco.mjtObj.mjOBJ_SITE, C.PAD_SITES[k])
+        for k in (R_INDEX, R_MIDDLE)
+    ]
+    over = tuple(sorted((inference or {}).items()))
+    seed_globals(seed, policy)
+    obs, info = env.reset(seed=seed)
+    pol = load_policy(policy, env=env, **policy_kwargs(policy, seed, "cpu", over))
+    pol.reset()
+    rows, release, failure, success = [], None, None, False
+    for t in range(base.task.spec.max_episode_steps):
+        action = pol.act(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        d = base.data
+        cap = d.xpos[task.cap]
+        mid = d.site_xpos[sites].mean(0)
+        force = info["fingertip_force"]
+        threaded = task.threaded(d)
+        if release is None and not threaded:
+            release = t
+        row = (
+            t, threaded, task.turns(d), hand_yaw(env), d.site_xpos[base._ee_sites[1]][2],
+            1000 * np.hypot(*(mid[:2] - cap[:2])), 1000 * (mid[2] - cap[2]),
+            force[R_INDEX], force[R_MIDDLE], action[AA_INDEX], action[AA_MIDDLE],
+        )  # fmt: skip
+        rows.append(row)
+        if every and (t % every == 0 or terminated or truncated):
+            print(
+                f"{t:4d} {'threaded' if threaded else 'free    '} turns {row[2]:.2f} psi {row[3]:5.2f}"
+                f" ee_z {row[4]:.4f} off {row[5]:5.1f} mm pad-cap z {row[6]:5.1f} mm"
+                f" F index {row[7]:4.1f} middle {row[8]:4.1f} N  AA index {row[9]:+.2f}"
+                f" middle {row[10]:+.2f}  progress {info.get('progress', 0.0):.2f}"
+            )
+        if release is not None and t == release:
+            print(f"---- the thread runs out at step {t}")
+        if terminated or truncated:
+            success = bool(info["success"])
+            failure = None if success else (info["failure"] or TIMEOUT)
+            break
+    env.close()
+    r = np.array(rows, float)
+    presses = []
+    for a, b in segments(r[:, 7] + r[:, 8] > PRESS_N, GAP_STEPS):
+        s = r[a : b + 1]
+        presses.append({
+            "steps": (a, b), "threaded": bool(s[0, 1]), "psi": (s[0, 3], s[-1, 3]),
+            "ee_z": float(np.median(s[:, 4])), "index_n": float(np.median(s[:, 7])),
+            "middle_n": float(np.median(s[:, 8])),
+        })  # fmt: skip
+    lifts = []
+    for a, b in segments(r[:, 9] < SPREAD_RAD, GAP_STEPS):
+        s = r[a : b + 1]
+        lifts.append({
+            "steps": (a, b), "lowest_pad_mm": float(s[:, 6].min()),
+            "max_off_mm": float(s[:, 5].max()), "threaded": bool(s[0, 1]),
+        })  # fmt: skip
+    return {
+        "release": release, "success": success, "failure": failure, "steps": len(rows),
+        "progress": float(info.get("progress", 0.0)), "presses": presses, "lifts": lifts,
+    }  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", required=True, help="a load_policy spec: expert, a checkpoint")
+    ap.add_argument("--seed", type=int, required=True, help="episode seed (eval seeds 1,000,000+)")
+    ap.add_argument("--inference", nargs="*", metavar="NAME=VALUE", help="checkpoint overrides")
+    ap.add_argument("--image-size", type=int, default=128, help="camera side, as evaluate")
+    ap.add_argument("--every", type=int, default=5, help="print every N steps (0: summary only)")
+    args = ap.parse_args()
+    out = trace(
+        args.policy, args.seed, _inference_overrides(args.inference), args.image_size, args.every
+    )
+    outcome = "success" if out["success"] else out["failure"]
+    print(f"\n{args.policy} seed {args.seed}: {outcome} after {out['steps']} steps, progress"
+          f" {out['progress']:.2f}; thread out at step {out['release']}")  # fmt: skip
+    print("presses (index + middle > 1 N):")
+    for p in out["presses"]:
+        a, b = p["steps"]
+        print(
+            f"  {a:4d}-{b:4d} ({b - a + 1:3d} steps) {'threaded' if p['threaded'] else 'free    '}"
+            f" psi {p['psi'][0]:.2f}->{p['psi'][1]:.2f}  median ee_z {p['ee_z']:.4f}"
+            f"  F index {p['index_n']:.1f} middle {p['middle_n']:.1f} N"
+        )
+    print(f"lift attempts (index MCP_AA < {SPREAD_RAD}): {len(out['lifts'])}")
+    for s in out["lifts"]:
+        a, b = s["steps"]
+        print(
+            f"  {a:4d}-{b:4d} {'(thread held) ' if s['threaded'] else ''}lowest pad {s['lowest_pad_mm']:.1f} mm"
+            f" above the cap origin, largest offset {s['max_off_mm']:.1f} mm"
+        )
+
+
+if __name__ == "__main__":
+    main()
