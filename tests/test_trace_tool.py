@@ -1,0 +1,34 @@
+"""benchmarks/trace_unscrew_cap.py: press segmentation and an expert episode's summary."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "trace_unscrew_cap.py"
+_spec = importlib.util.spec_from_file_location("trace_unscrew_cap", _PATH)
+trace_tool = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(trace_tool)
+
+
+def test_segments_bridge_short_gaps_only():
+    flags = np.array([0, 1, 1, 0, 0, 1, 0, 0, 0, 1, 1], bool)
+    assert trace_tool.segments(flags, 2) == [(1, 5), (9, 10)]
+    assert trace_tool.segments(flags, 0) == [(1, 2), (5, 5), (9, 10)]
+    assert trace_tool.segments(np.zeros(4, bool), 2) == []
+
+
+def test_expert_trace_has_threaded_presses_one_free_sweep_and_one_lift():
+    out = trace_tool.trace("expert", 1_000_000, None, image_size=32, every=0)
+    assert out["success"] and out["failure"] is None
+    release = out["release"]
+    presses = out["presses"]
+    threaded = [p for p in presses if p["threaded"]]
+    free = [p for p in presses if not p["threaded"] and p["steps"][0] > release]
+    assert len(threaded) >= 5 and all(p["steps"][0] <= release for p in threaded)
+    assert free, "the expert makes a free sweep after the release"
+    # the free sweep presses lower than the early threaded ones: the cue the policy learns
+    early = min(p["ee_z"] for p in threaded[:3])
+    assert free[0]["ee_z"] < early - 0.002
+    assert len(out["lifts"]) == 1 and not out["lifts"][0]["threaded"]
+    assert out["lifts"][0]["lowest_pad_mm"] < 5.0 and out["lifts"][0]["max_off_mm"] < 5.0
