@@ -37,12 +37,15 @@ from tqdm import tqdm
 
 from haco_bench.data import Dataset, DatasetUnion, feature_key, load_dataset
 from haco_bench.data.layout import atomic_write_bytes
-from haco_bench.errors import HacoError
+from haco_bench.errors import HacoError, one_line
 from haco_bench.sim import constants as C
 from haco_policy.haco import checkpoint
 from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.model import HacoModel
 from haco_policy.haco.windows import TrainingWindows
+
+# config fields a fine-tune (init=) may add to its checkpoint's: new inputs, zero-initialised
+INIT_EXTENSIONS = ("memory_steps", "memory_stride")
 
 STATE_FILE = "train_state.pt"
 
@@ -76,8 +79,9 @@ def train(
     ``config``: a full ``HacoConfig``, or a dict of overrides on the default config whose
     cameras, history, deformation size and instructions come from the dataset. ``warmup``
     is the fraction of ``steps`` with a linear LR ramp; ``ema`` a decay such as 0.999.
-    ``init``: a checkpoint directory whose weights and config the run starts from
-    (``config`` must then be left out).
+    ``init``: a checkpoint directory whose weights and config the run starts from;
+    ``config`` may then only add inputs the checkpoint lacks (``INIT_EXTENSIONS``: a
+    memory), whose zero-initialised weights leave the start equal to the checkpoint.
     """
     for name, value in (
         ("steps", steps),
@@ -114,9 +118,24 @@ def train(
         cfg = resolve_config(config, ds)
     start_weights = None
     if init is not None and saved is None:
-        if config:
-            raise TrainError("init: the run takes the checkpoint's config; drop config=")
         start_weights, cfg = init_weights(init)
+        if config:  # only inputs the checkpoint lacks, added zero-initialised
+            if isinstance(config, HacoConfig):
+                raise TrainError(
+                    "init: the run takes the checkpoint's config; pass overrides, not a HacoConfig"
+                )
+            extra = dict(config)
+            bad = sorted(set(extra) - set(INIT_EXTENSIONS))
+            if bad:
+                raise TrainError(
+                    f"init: the run takes the checkpoint's config; config= may only add {list(INIT_EXTENSIONS)}, got {bad}"
+                )
+            if cfg.memory_steps:
+                raise TrainError("init: the checkpoint has a memory already; drop config=")
+            try:
+                cfg = HacoConfig.from_dict(extra, base=cfg)
+            except (TypeError, ValueError) as err:
+                raise TrainError(f"init: bad config {extra}: {one_line(err)}") from None
     check_dataset(cfg, ds, decisions=decision_weight > 1.0)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -131,7 +150,12 @@ def train(
     torch.manual_seed(seed)
     model = HacoModel(cfg).to(dev)
     if start_weights is not None:
-        model.load_state_dict(start_weights)
+        missing, unexpected = model.load_state_dict(start_weights, strict=False)
+        new = [k for k in missing if not k.startswith("memory.")]
+        if new or unexpected:
+            raise TrainError(
+                f"init: the checkpoint's weights do not fit: missing {new}, unexpected {unexpected}"
+            )
     decay = [p for p in model.parameters() if p.dim() >= 2]
     no_decay = [p for p in model.parameters() if p.dim() < 2]
     opt = torch.optim.AdamW(
@@ -355,7 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--init",
         default=None,
         metavar="CHECKPOINT",
-        help="start from this checkpoint's weights and config (fine-tuning)",
+        help="start from this checkpoint's weights and config (fine-tuning); --config may then "
+        "only add a memory: memory_steps, memory_stride",
     )
     p.add_argument(
         "--decision-weight",

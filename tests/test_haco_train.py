@@ -464,3 +464,50 @@ def test_collect_takeover_records_the_expert_after_a_checkpoint_drove(run, tmp_p
     assert "--takeover" in capsys.readouterr().err
     assert cli(base) == 2  # resuming without the takeover is another collection
     assert "was collected with takeover=" in capsys.readouterr().err
+
+
+def test_memory_features_look_back_by_stride_within_the_episode():
+    from haco_policy.haco.config import HacoConfig
+    from haco_policy.haco.inputs import memory_features
+
+    cfg = HacoConfig(memory_steps=2, memory_stride=3)
+    ee = np.arange(10, dtype=np.float32)[:, None] * np.ones(6, np.float32)  # frame i: all i
+    index, start = np.array([9, 4, 1]), np.array([5, 0, 0])
+    mem = memory_features(ee, index, start, cfg).reshape(3, 2, 6)
+    np.testing.assert_array_equal(mem[..., 0], [[-3, -4], [-3, -4], [-1, -1]])
+    with pytest.raises(ValueError, match="memory_steps must be an int >= 0"):
+        HacoConfig(memory_steps=-1)
+
+
+def test_memory_fine_tune_starts_as_its_checkpoint_and_sees_what_training_saw(
+    run, dataset, tmp_path
+):
+    """init= with a memory added: zero-initialised, so the fine-tune starts as the checkpoint;
+    the policy's step history gives the training windows' memory features."""
+    from haco_policy.haco.inputs import memory_features
+
+    mem = {"memory_steps": 3, "memory_stride": 4}
+    out = train(dataset, tmp_path / "mem", init=run, config=mem, steps=2, lr=0.0, batch_size=4,
+                progress=False)  # fmt: skip
+    a, b = load(run), load(out)
+    assert (b.config.memory_steps, b.config.memory_stride) == (3, 4)
+    assert not b.model.state_dict()["memory.weight"].any()
+    obs = frame_obs(dataset, 10)
+    torch.manual_seed(0)
+    a.reset()
+    chunk_a = a.predict_chunk(obs)
+    torch.manual_seed(0)
+    b.reset()
+    np.testing.assert_array_equal(b.predict_chunk(obs), chunk_a)
+    windows = TrainingWindows(dataset, b.config)
+    b.reset()
+    for i in range(12):  # episode 0, frames 0 .. 11, as a rollout would see them
+        b.act(frame_obs(dataset, i))
+    ee = np.stack(b._history)
+    got = memory_features(ee, np.array([len(ee) - 1]), np.zeros(1, np.int64), b.config)[0]
+    np.testing.assert_allclose(got, windows.inputs["memory"][11], atol=1e-5)
+    assert np.abs(got).max() > 0  # the hand moved in those steps
+    with pytest.raises(TrainError, match="has a memory already"):
+        train(dataset, tmp_path / "mem2", init=out, config=mem, steps=1, progress=False)
+    with pytest.raises(TrainError, match="may only add"):
+        train(dataset, tmp_path / "mem3", init=run, config={"d_model": 64}, steps=1, progress=False)

@@ -81,6 +81,11 @@ class HacoConfig:
     d_haptic: int = 64
     haptic_layers: int = 2  # cross-digit transformer depth
     history: int = 9  # L
+    # memory: the EE positions observed memory_stride, 2·memory_stride, … steps back
+    # (memory_steps of them; the episode's first frame where it is shorter), as offsets
+    # from the current ones, projected (zero-initialised) into the state token; 0: none
+    memory_steps: int = 0
+    memory_stride: int = 8
     deform_size: int = 16  # R of the deformation maps
     # ablations (paper Table II); see the module docstring
     no_haptics: bool = False
@@ -104,6 +109,13 @@ class HacoConfig:
             _positive(name, getattr(self, name))
         _positive("deform_size", self.deform_size)
         _positive("execute_steps", self.execute_steps)
+        _positive("memory_stride", self.memory_stride)
+        if (
+            isinstance(self.memory_steps, bool)
+            or not isinstance(self.memory_steps, int)
+            or self.memory_steps < 0
+        ):
+            raise ValueError(f"memory_steps must be an int >= 0, got {self.memory_steps!r}")
         scale = self.noise_scale
         if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 <= scale <= 10:
             raise ValueError(f"noise_scale must be a number in [0, 10], got {scale!r}")

@@ -43,6 +43,7 @@ ARM_POS = np.r_[SLICES["left_ee_pos"], SLICES["right_ee_pos"]]
 _EE = 4 * C.N_ARM + 4 * C.N_HAND  # q (56) + qdot (56)
 EE_POS_STATE = np.r_[_EE : _EE + 3, _EE + 9 : _EE + 12]
 MAX_WORDS = 32
+MEMORY_DIM = len(EE_POS_STATE)  # features per memory sample: both EE positions (normalised)
 STATE_CLIP = 10.0  # |z| bound of the normalised state
 
 
@@ -108,10 +109,30 @@ def normalize_inputs(
     return out
 
 
+def memory_features(
+    ee: np.ndarray, index: np.ndarray, start: np.ndarray, config: HacoConfig
+) -> np.ndarray:
+    """(B, MEMORY_DIM · memory_steps) float32: for each frame ``index`` (B,) of the
+    normalised EE positions ``ee`` (N, MEMORY_DIM), the positions ``memory_stride`` ·
+    k steps back (k = 1 … memory_steps, clamped to the frame's episode ``start`` (B,))
+    minus its own. One path for training windows and for a policy's step history."""
+    k = np.arange(1, config.memory_steps + 1) * config.memory_stride
+    past = np.maximum(index[:, None] - k, start[:, None])  # (B, n)
+    return (ee[past] - ee[index][:, None]).reshape(len(index), -1).astype(np.float32)
+
+
 def observation_inputs(
-    obs: Mapping[str, np.ndarray], config: HacoConfig, norm: Normalizer, instruction: str, device
+    obs: Mapping[str, np.ndarray],
+    config: HacoConfig,
+    norm: Normalizer,
+    instruction: str,
+    device,
+    memory: np.ndarray | None = None,
 ) -> dict[str, torch.Tensor]:
     """One unbatched env observation -> model inputs with batch 1.
+
+    ``memory`` (MEMORY_DIM · memory_steps,): the config's memory features of this step
+    (``memory_features`` over the policy's history); zeros (no past) when not given.
 
     A config trained with cameras needs ``images/<cam>`` for each of its views (ValueError
     naming the missing ones); one trained without cameras ignores any images it is given.
@@ -135,4 +156,8 @@ def observation_inputs(
         out["images"] = torch.from_numpy(imgs[None]).to(device)
     ids = instruction_ids(instruction, config.vocab_buckets)
     out["instruction"] = torch.from_numpy(ids[None]).to(device)
+    if config.memory_steps:
+        n = MEMORY_DIM * config.memory_steps
+        mem = np.zeros(n, np.float32) if memory is None else np.asarray(memory, np.float32)
+        out["memory"] = torch.from_numpy(mem.reshape(1, n)).to(device)
     return out

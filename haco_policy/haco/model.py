@@ -24,6 +24,7 @@ from haco_policy.haco.cgm import ComplianceGatedModulation, HapticContext
 from haco_policy.haco.config import ACTION_DIM, HacoConfig
 from haco_policy.haco.dit import ActionExpert
 from haco_policy.haco.encoders import HapticEncoder, InstructionEncoder, StateEncoder, VisionEncoder
+from haco_policy.haco.inputs import MEMORY_DIM
 from haco_policy.haco.layers import key_bias
 
 
@@ -51,6 +52,11 @@ class HacoModel(nn.Module):
         )
         self.instruction = InstructionEncoder(config.vocab_buckets, d)
         self.state = StateEncoder(d)
+        self.memory = None
+        if config.memory_steps:
+            self.memory = nn.Linear(MEMORY_DIM * config.memory_steps, d)
+            nn.init.zeros_(self.memory.weight)  # at initialisation: the model without memory
+            nn.init.zeros_(self.memory.bias)
         self.haptic = HapticEncoder(config) if config.use_haptics else None
         self.expert = ActionExpert(config)
         self.cgm = (
@@ -66,7 +72,10 @@ class HacoModel(nn.Module):
     # ------------------------------------------------------------------------ conditioning
     def condition(self, batch: dict[str, torch.Tensor]) -> Condition:
         tokens = [self.vision(batch["images"])] if self.vision is not None else []
-        tokens += [self.instruction(batch["instruction"]), self.state(batch["state"])]
+        state = self.state(batch["state"])
+        if self.memory is not None:
+            state = state + self.memory(batch["memory"])[:, None]
+        tokens += [self.instruction(batch["instruction"]), state]
         ctx = torch.cat(tokens, dim=1)
         if self.haptic is None:
             return Condition(self.expert.context_kv(ctx), None, None)

@@ -23,6 +23,12 @@ positions in the observation's state; ``act`` and ``predict_chunk`` add them bac
 committed prefix is re-expressed against the new observation before it conditions the
 next chunk.
 
+With ``config.memory_steps`` the policy keeps the normalised EE positions of every step
+since ``reset()`` (as far back as the memory reaches) and gives the network their offsets
+``memory_stride`` · k steps back, as training does (``inputs.memory_features``); so ``act``
+must see every step. ``predict_chunk`` has no history: its memory is zeros, the start of
+an episode.
+
 Determinism: ``reset()`` seeds the policy's own noise generator from torch's global RNG,
 so ``torch.manual_seed(s)`` before ``reset()`` fixes every chunk that follows.
 """
@@ -36,7 +42,13 @@ import numpy as np
 import torch
 
 from haco_policy.haco.config import ACTION_DIM, HacoConfig
-from haco_policy.haco.inputs import ARM_POS, EE_POS_STATE, observation_inputs
+from haco_policy.haco.inputs import (
+    ARM_POS,
+    EE_POS_STATE,
+    STATE_CLIP,
+    memory_features,
+    observation_inputs,
+)
 from haco_policy.haco.model import HacoModel
 from haco_policy.haco.normalize import Normalizer
 from haco_policy.haco.rtc import committed_prefix
@@ -70,12 +82,24 @@ class HacoPolicy:
         self._queue: deque[np.ndarray] = deque()
         self._prefix: tuple[torch.Tensor, np.ndarray] | None = None  # (Y normalised, raw actions)
         self.last_intent = None
+        # memory_steps: the normalised EE positions of every step since reset (as far back
+        # as the memory reaches)
+        cfg = self.config
+        self._history: deque[np.ndarray] = deque(maxlen=cfg.memory_steps * cfg.memory_stride + 1)
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The next action of the current chunk; replans (with the RTC prefix) when it runs out."""
+        cfg = self.config
+        if cfg.memory_steps:
+            z = self.norm.normalize("state", np.asarray(obs["state"], np.float32)[None])
+            self._history.append(np.clip(z[0, EE_POS_STATE], -STATE_CLIP, STATE_CLIP))
         if not self._queue:
-            cfg = self.config
-            y, actions = self._chunk(obs, self._prefix)
+            memory = None
+            if cfg.memory_steps:
+                ee = np.stack(self._history)
+                now = np.array([len(ee) - 1])
+                memory = memory_features(ee, now, np.zeros(1, np.int64), cfg)[0]
+            y, actions = self._chunk(obs, self._prefix, memory)
             self._queue.extend(actions[: cfg.execute_steps].copy())
             n = cfg.rtc_prefix
             if n:
@@ -110,10 +134,15 @@ class HacoPolicy:
         return self._chunk(obs, (torch.from_numpy(y).to(self.device), p[:, :ACTION_DIM]))[1]
 
     def _chunk(
-        self, obs: Mapping[str, np.ndarray], prefix: tuple[torch.Tensor, np.ndarray] | None
+        self,
+        obs: Mapping[str, np.ndarray],
+        prefix: tuple[torch.Tensor, np.ndarray] | None,
+        memory: np.ndarray | None = None,
     ) -> tuple[torch.Tensor, np.ndarray]:
         """Sample one chunk: (normalised Y (H, y_dim), raw actions (H, 62) float32)."""
-        batch = observation_inputs(obs, self.config, self.norm, self.instruction, self.device)
+        batch = observation_inputs(
+            obs, self.config, self.norm, self.instruction, self.device, memory
+        )
         ref = None  # relative_arm: the EE positions the chunk's arm targets are offsets from
         if self.config.relative_arm:
             ref = np.asarray(obs["state"], np.float32)[EE_POS_STATE]

@@ -38,6 +38,7 @@ from haco_policy.haco.inputs import (
     OBS_KEYS,
     compliant_intent,
     instruction_ids,
+    memory_features,
     normalize_inputs,
     resize_views,
 )
@@ -76,6 +77,7 @@ class TrainingWindows:
             s = config.image_size
             arrays["images"] = np.zeros((total, len(views), s, s, 3), np.uint8)
         self.end = np.zeros(total, np.int64)  # exclusive end frame of each frame's episode
+        start_of = np.zeros(total, np.int64)  # first frame of each frame's episode
         task_ids = {t: i for i, t in enumerate(dataset.tasks)}
         start = 0
         for k in tqdm(range(dataset.num_episodes), desc="decode", disable=not progress):
@@ -94,6 +96,7 @@ class TrainingWindows:
                 )
             for j, v in enumerate(views):
                 arrays["images"][rows, j] = resize_views(ep[v], config.image_size)
+            start_of[rows] = rows.start
             start = rows.stop
             self.end[rows] = start
         self.frames = start
@@ -107,6 +110,9 @@ class TrainingWindows:
             self.ref = (ref / self.stats["action.std"][ARM_POS]).astype(np.float32)
         norm = Normalizer(self.stats)
         self.inputs = normalize_inputs(arrays, norm, inplace=True)
+        if config.memory_steps:
+            ee = self.inputs["state"][:, EE_POS_STATE]
+            self.inputs["memory"] = memory_features(ee, np.arange(total), start_of, config)
         # with relative_arm the arm channels hold (A - mean) / std of the offset stats here;
         # batch() subtracts the window start's ref to make them z-scored offsets
         y = [norm.normalize("action", arrays["target"])]
