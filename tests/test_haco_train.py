@@ -53,6 +53,13 @@ def frame_obs(dataset, i: int) -> dict[str, np.ndarray]:
     }
 
 
+def seeded_chunk(policy, obs, seed: int = 0) -> np.ndarray:
+    """``policy.predict_chunk(obs)`` with the policy's noise generator seeded from ``seed``."""
+    torch.manual_seed(seed)
+    policy.reset()
+    return policy.predict_chunk(obs)
+
+
 def test_tiny_dataset_is_overfit(run, dataset):
     """Training drives the flow loss well below its start, and sampled chunks land near the
     recorded actions (closer than the spread of the actions themselves)."""
@@ -383,9 +390,7 @@ def test_relative_arm_targets_and_policy(dataset, tmp_path):
     assert policy.config.relative_arm
     # the chunk is the network's sample with the observed EE positions added back
     obs = frame_obs(dataset, 50)
-    torch.manual_seed(0)
-    policy.reset()
-    chunk = policy.predict_chunk(obs)
+    chunk = seeded_chunk(policy, obs)
     torch.manual_seed(0)
     policy.reset()
     batch = observation_inputs(obs, policy.config, policy.norm, policy.instruction, "cpu")
@@ -493,12 +498,7 @@ def test_memory_fine_tune_starts_as_its_checkpoint_and_sees_what_training_saw(
     assert (b.config.memory_steps, b.config.memory_stride) == (3, 4)
     assert not b.model.state_dict()["memory.weight"].any()
     obs = frame_obs(dataset, 10)
-    torch.manual_seed(0)
-    a.reset()
-    chunk_a = a.predict_chunk(obs)
-    torch.manual_seed(0)
-    b.reset()
-    np.testing.assert_array_equal(b.predict_chunk(obs), chunk_a)
+    np.testing.assert_array_equal(seeded_chunk(b, obs), seeded_chunk(a, obs))
     windows = TrainingWindows(dataset, b.config)
     b.reset()
     for i in range(12):  # episode 0, frames 0 .. 11, as a rollout would see them
