@@ -98,15 +98,21 @@ def normalize_inputs(
         "torque": m_tau[..., None, :],
     }
     out = {"mask_tactile": m_tac, "mask_torque": m_tau}
-    for name in ("state", "wrench", "deform", "torque"):
+    out["state"] = normalize_state(arrays["state"], norm, inplace=inplace)
+    for name in ("wrench", "deform", "torque"):
         x = arrays[name] if inplace else np.array(arrays[name], dtype=np.float32)
         norm.normalize(name, x, inplace=True)
-        if name in masks:
-            x *= masks[name]
-        else:  # state: joint-velocity spikes at impacts reach 100+ σ; keep them bounded
-            np.clip(x, -STATE_CLIP, STATE_CLIP, out=x)
+        x *= masks[name]
         out[name] = x
     return out
+
+
+def normalize_state(state: np.ndarray, norm: Normalizer, inplace: bool = False) -> np.ndarray:
+    """The state as the network sees it: z-scored and clipped to ±STATE_CLIP (joint-velocity
+    spikes at impacts reach 100+ σ; keep them bounded); ``inplace`` for a float32 array."""
+    x = state if inplace else np.array(state, dtype=np.float32)
+    norm.normalize("state", x, inplace=True)
+    return np.clip(x, -STATE_CLIP, STATE_CLIP, out=x)
 
 
 def memory_features(

@@ -45,8 +45,8 @@ from haco_policy.haco.config import ACTION_DIM, HacoConfig
 from haco_policy.haco.inputs import (
     ARM_POS,
     EE_POS_STATE,
-    STATE_CLIP,
     memory_features,
+    normalize_state,
     observation_inputs,
 )
 from haco_policy.haco.model import HacoModel
@@ -91,8 +91,7 @@ class HacoPolicy:
         """The next action of the current chunk; replans (with the RTC prefix) when it runs out."""
         cfg = self.config
         if cfg.memory_steps:
-            z = self.norm.normalize("state", np.asarray(obs["state"], np.float32)[None])
-            self._history.append(np.clip(z[0, EE_POS_STATE], -STATE_CLIP, STATE_CLIP))
+            self._history.append(normalize_state(obs["state"], self.norm)[EE_POS_STATE])
         if not self._queue:
             memory = None
             if cfg.memory_steps:
