@@ -45,7 +45,7 @@ from haco_policy.haco.model import HacoModel
 from haco_policy.haco.windows import TrainingWindows
 
 # config fields a fine-tune (init=) may add to its checkpoint's: new inputs, zero-initialised
-INIT_EXTENSIONS = ("memory_steps", "memory_stride")
+INIT_EXTENSIONS = ("memory_steps", "memory_stride", "contact_memory")
 
 STATE_FILE = "train_state.pt"
 
@@ -73,6 +73,7 @@ def train(
     progress: bool = True,
     init: str | Path | None = None,
     decision_weight: float = 1.0,
+    new_lr_scale: float = 1.0,
 ) -> Path:
     """Train on ``dataset`` into ``out``; returns ``out`` (a loadable checkpoint directory).
 
@@ -81,7 +82,9 @@ def train(
     is the fraction of ``steps`` with a linear LR ramp; ``ema`` a decay such as 0.999.
     ``init``: a checkpoint directory whose weights and config the run starts from;
     ``config`` may then only add inputs the checkpoint lacks (``INIT_EXTENSIONS``: a
-    memory), whose zero-initialised weights leave the start equal to the checkpoint.
+    memory), whose zero-initialised weights leave the start equal to the checkpoint;
+    ``new_lr_scale`` multiplies the learning rate of those added weights (from zero, Adam
+    moves a weight by about the learning rate per step).
     """
     for name, value in (
         ("steps", steps),
@@ -94,6 +97,10 @@ def train(
         raise TrainError(f"ema must be a decay in (0, 1) or None, got {ema!r}")
     if not (isinstance(decision_weight, int | float) and decision_weight >= 1.0):
         raise TrainError(f"decision_weight must be a number >= 1, got {decision_weight!r}")
+    if not (isinstance(new_lr_scale, int | float) and 0.0 < new_lr_scale <= 1000.0):
+        raise TrainError(f"new_lr_scale must be a number in (0, 1000], got {new_lr_scale!r}")
+    if new_lr_scale != 1.0 and not (init is not None and config):
+        raise TrainError("new_lr_scale applies to the inputs an init= run adds with config=")
     dev = resolve_device(device)
     out = Path(out)
     ds = open_datasets(dataset)
@@ -109,6 +116,10 @@ def train(
         if float(saved.get("decision_weight", 1.0)) != decision_weight:
             raise TrainError(
                 f"resume: {state_path} was trained with decision_weight {saved.get('decision_weight', 1.0)}, not {decision_weight}"
+            )
+        if float(saved.get("new_lr_scale", 1.0)) != new_lr_scale:
+            raise TrainError(
+                f"resume: {state_path} was trained with new_lr_scale {saved.get('new_lr_scale', 1.0)}, not {new_lr_scale}"
             )
     else:
         if (out / checkpoint.CONFIG_FILE).exists() or state_path.exists():
@@ -130,7 +141,7 @@ def train(
                 raise TrainError(
                     f"init: the run takes the checkpoint's config; config= may only add {list(INIT_EXTENSIONS)}, got {bad}"
                 )
-            if cfg.memory_steps:
+            if cfg.memory_steps or cfg.contact_memory:
                 raise TrainError("init: the checkpoint has a memory already; drop config=")
             try:
                 cfg = HacoConfig.from_dict(extra, base=cfg)
@@ -149,6 +160,7 @@ def train(
     # model, optimizer, EMA; weight decay on matrices only (not norms, biases, gates)
     torch.manual_seed(seed)
     model = HacoModel(cfg).to(dev)
+    added: set[str] = set()  # parameters the checkpoint lacks (init= with config=)
     if start_weights is not None:
         missing, unexpected = model.load_state_dict(start_weights, strict=False)
         new = [k for k in missing if not k.startswith("memory.")]
@@ -156,16 +168,15 @@ def train(
             raise TrainError(
                 f"init: the checkpoint's weights do not fit: missing {new}, unexpected {unexpected}"
             )
-    decay = [p for p in model.parameters() if p.dim() >= 2]
-    no_decay = [p for p in model.parameters() if p.dim() < 2]
-    opt = torch.optim.AdamW(
-        [
-            {"params": decay, "weight_decay": weight_decay},
-            {"params": no_decay, "weight_decay": 0.0},
-        ],
-        lr=lr,
-        betas=(0.9, 0.95),
-    )
+        added = set(missing)
+    named = list(model.named_parameters())
+    groups = [
+        {"params": [p for n, p in named if n not in added and p.dim() >= 2], "weight_decay": weight_decay, "lr_scale": 1.0},
+        {"params": [p for n, p in named if n not in added and p.dim() < 2], "weight_decay": 0.0, "lr_scale": 1.0},
+        {"params": [p for n, p in named if n in added and p.dim() >= 2], "weight_decay": weight_decay, "lr_scale": new_lr_scale},
+        {"params": [p for n, p in named if n in added and p.dim() < 2], "weight_decay": 0.0, "lr_scale": new_lr_scale},
+    ]  # fmt: skip
+    opt = torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, betas=(0.9, 0.95))
     ema_model = copy.deepcopy(model).requires_grad_(False) if ema is not None else None
     rng = np.random.default_rng(seed)
     gen = torch.Generator(dev).manual_seed(seed)
@@ -183,7 +194,7 @@ def train(
     run = {"steps": steps, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
            "warmup": warmup, "grad_clip": grad_clip, "seed": seed, "ema": ema,
            "dataset": dataset_roots(ds), "frames": len(windows), "decision_weight": decision_weight,
-           "decision_share": round(windows.decision_share, 4),
+           "decision_share": round(windows.decision_share, 4), "new_lr_scale": new_lr_scale,
            "init": str(init) if init is not None else None}  # fmt: skip
     if saved is not None and saved.get("init") is not None:
         run["init"] = saved["init"]
@@ -193,7 +204,7 @@ def train(
     logs: dict[str, float] = {}
     for step in range(start, steps):
         for group in opt.param_groups:
-            group["lr"] = lr * lr_factor(step, steps, warmup_steps)
+            group["lr"] = lr * group["lr_scale"] * lr_factor(step, steps, warmup_steps)
         batch = windows.sample(batch_size, rng, dev)
         loss, logs = model(batch, generator=gen)
         opt.zero_grad(set_to_none=True)
@@ -213,6 +224,7 @@ def train(
                 "ema": ema_model.state_dict() if ema_model is not None else None,
                 "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
                 "decision_weight": decision_weight, "init": run["init"],
+                "new_lr_scale": new_lr_scale,
             }  # fmt: skip
             save_state(state_path, state)
             extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run,
@@ -380,7 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="CHECKPOINT",
         help="start from this checkpoint's weights and config (fine-tuning); --config may then "
-        "only add a memory: memory_steps, memory_stride",
+        "only add a memory: memory_steps, memory_stride, contact_memory",
     )
     p.add_argument(
         "--decision-weight",
@@ -388,6 +400,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         metavar="K",
         help="draw windows where the operator changes its hand targets K times as often",
+    )
+    p.add_argument(
+        "--new-lr-scale",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="with --init and --config: K times the learning rate for the weights --config adds",
     )
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -402,6 +421,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device,
             resume=args.resume, ema=args.ema, checkpoint_every=args.checkpoint_every,
             progress=not args.no_progress, init=args.init, decision_weight=args.decision_weight,
+            new_lr_scale=args.new_lr_scale,
         )  # fmt: skip
     except HacoError as err:
         print(f"haco-bench train: {err}", file=sys.stderr)

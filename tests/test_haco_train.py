@@ -511,3 +511,105 @@ def test_memory_fine_tune_starts_as_its_checkpoint_and_sees_what_training_saw(
         train(dataset, tmp_path / "mem2", init=out, config=mem, steps=1, progress=False)
     with pytest.raises(TrainError, match="may only add"):
         train(dataset, tmp_path / "mem3", init=run, config={"d_model": 64}, steps=1, progress=False)
+
+
+def test_contact_memory_compares_a_press_with_the_earlier_ones():
+    """Per hand: segments of summed pad force > CONTACT_N, dips of GAP_STEPS bridged,
+    grazes shorter than MIN_STEPS forgotten; the current segment's running mean height
+    against the highest earlier segment and the one just before (SCALE_M units), and the
+    pads' mean forces over the current and the previous segment (FORCE_N units)."""
+    from haco_policy.haco.contact import (
+        CONTACT_N,
+        FORCE_N,
+        HAND_DIM,
+        SCALE_M,
+        ContactMemory,
+        contact_features,
+    )
+    from haco_policy.haco.inputs import EE_POS_STATE
+
+    def obs(z_right, force_right, z_left=0.9):
+        state = np.zeros(130, np.float32)
+        state[EE_POS_STATE[2]], state[EE_POS_STATE[5]] = z_left, z_right
+        wrench = np.zeros((10, 9, 6), np.float32)
+        wrench[6, -1, 2] = force_right  # the right index pad; the newest sample is last
+        wrench[6, :-1, 2] = 100.0  # older samples are not read
+        return state, wrench
+
+    on, off = CONTACT_N + 1.0, 0.0
+    steps = (
+        [obs(1.000, on)] * 4 + [obs(1.0, off)] * 2 + [obs(1.000, on)] * 4  # A: one segment
+        + [obs(1.05, off)] * 10
+        + [obs(1.100, on)] * 2  # a graze: not remembered
+        + [obs(1.05, off)] * 10
+        + [obs(0.998, 2 * on)] * 6  # B: 2 mm lower than A, twice the force
+        + [obs(1.05, off)] * 10
+        + [obs(0.996, on)] * 2  # C, so far: 4 mm below A, 2 mm below B
+    )  # fmt: skip
+    feats = contact_features(np.stack([s for s, _ in steps]), np.stack([w for _, w in steps]))
+    assert feats.shape == (len(steps), 2 * HAND_DIM) and feats.dtype == np.float32
+    right = feats[:, HAND_DIM:]
+    assert not feats[:, :HAND_DIM].any()  # the left hand never touched
+    index_now, index_before = 3 + 1, 3 + 5 + 1  # right index pad: current, previous segment
+    f = on / FORCE_N
+    assert not right[:10, :3].any() and not right[:10, index_before].any()  # A: nothing earlier
+    np.testing.assert_allclose(right[:10, index_now], f, rtol=1e-6)
+    np.testing.assert_allclose(
+        right[21, [0, 1, 2, index_before]], [-4.0, -4.0, 1.0, f]
+    )  # graze, clipped
+    b = right[32 + 5]
+    np.testing.assert_allclose(b[:3], [0.002 / SCALE_M, 0.002 / SCALE_M, 1.0], atol=1e-4)
+    np.testing.assert_allclose(b[[index_now, index_before]], [2 * f, f], rtol=1e-6)  # A before B
+    np.testing.assert_allclose(right[40], b)  # held between contacts
+    c = right[-1]
+    np.testing.assert_allclose(c[:3], [0.004 / SCALE_M, 0.002 / SCALE_M, 1.0], atol=1e-4)
+    np.testing.assert_allclose(c[[index_now, index_before]], [f, 2 * f], rtol=1e-6)
+    memory = ContactMemory()  # the rollout path gives the same rows
+    np.testing.assert_array_equal(np.stack([memory.step(s, w) for s, w in steps]), feats)
+    memory.reset()
+    assert not memory.step(*steps[-1])[HAND_DIM : HAND_DIM + 3].any()
+
+
+def test_contact_memory_fine_tune_matches_training_and_scales_the_new_lr(run, dataset, tmp_path):
+    """init= adding contact_memory (and an EE memory beside it): the start equals the
+    checkpoint; a rollout's memory vector is the training windows' one (EE part first);
+    new_lr_scale multiplies only the added weights' learning rate."""
+    from haco_policy.haco.contact import contact_features
+
+    mem = {"memory_steps": 2, "memory_stride": 3, "contact_memory": True}
+    out = train(dataset, tmp_path / "c0", init=run, config=mem, steps=1, lr=0.0, batch_size=4,
+                progress=False)  # fmt: skip
+    a, b = load(run), load(out)
+    assert b.config.contact_memory and b.model.memory.in_features == 6 * 2 + 26
+    obs = frame_obs(dataset, 10)
+    np.testing.assert_array_equal(seeded_chunk(b, obs), seeded_chunk(a, obs))
+    windows = TrainingWindows(dataset, b.config)
+    n = int(windows.end[0])  # episode 0
+    ep = dataset.episode(0)
+    want = contact_features(ep["observation.state"], ep["observation.tactile.wrench"])
+    np.testing.assert_array_equal(windows.inputs["memory"][:n, 12:], want)
+    torch.manual_seed(0)
+    b.reset()
+    for i in range(n):
+        b.act(frame_obs(dataset, i))
+        np.testing.assert_array_equal(b._contact_now, want[i])
+
+    base = dict(init=run, config={"contact_memory": True}, steps=1, lr=1e-3, batch_size=4,
+                progress=False)  # fmt: skip
+    moved = {}
+    for scale in (1.0, 10.0):
+        w = load(train(dataset, tmp_path / f"s{scale}", new_lr_scale=scale, **base))
+        w0 = a.model.state_dict()
+        moved[scale] = {
+            k: float((v - w0[k]).abs().max()) if k in w0 else float(v.abs().max())
+            for k, v in w.model.state_dict().items()
+        }
+    # Adam's first step moves each parameter by the learning rate (times the sign of its
+    # gradient): 1e-3 for the checkpoint's weights, 1e-3 · scale for the added bias
+    np.testing.assert_allclose(moved[10.0]["memory.bias"], 1e-2, rtol=1e-2)
+    np.testing.assert_allclose(moved[1.0]["memory.bias"], 1e-3, rtol=1e-2)
+    assert max(v for k, v in moved[10.0].items() if not k.startswith("memory.")) <= 1e-3 * 1.001
+    with pytest.raises(TrainError, match="new_lr_scale applies"):
+        train(dataset, tmp_path / "s", new_lr_scale=10.0, config=TINY, steps=1, progress=False)
+    with pytest.raises(TrainError, match="new_lr_scale must be"):
+        train(dataset, tmp_path / "s", new_lr_scale=0.0, **base)

@@ -44,6 +44,7 @@ _EE = 4 * C.N_ARM + 4 * C.N_HAND  # q (56) + qdot (56)
 EE_POS_STATE = np.r_[_EE : _EE + 3, _EE + 9 : _EE + 12]
 MAX_WORDS = 32
 MEMORY_DIM = len(EE_POS_STATE)  # features per memory sample: both EE positions (normalised)
+CONTACT_DIM = 26  # contact-memory features (haco_policy.haco.contact), 13 per hand
 STATE_CLIP = 10.0  # |z| bound of the normalised state
 
 
@@ -115,6 +116,11 @@ def normalize_state(state: np.ndarray, norm: Normalizer, inplace: bool = False) 
     return np.clip(x, -STATE_CLIP, STATE_CLIP, out=x)
 
 
+def memory_dim(config: HacoConfig) -> int:
+    """Width of the ``memory`` input: the EE memory, then the contact-height features."""
+    return MEMORY_DIM * config.memory_steps + CONTACT_DIM * config.contact_memory
+
+
 def memory_features(
     ee: np.ndarray, index: np.ndarray, start: np.ndarray, config: HacoConfig
 ) -> np.ndarray:
@@ -137,8 +143,9 @@ def observation_inputs(
 ) -> dict[str, torch.Tensor]:
     """One unbatched env observation -> model inputs with batch 1.
 
-    ``memory`` (MEMORY_DIM · memory_steps,): the config's memory features of this step
-    (``memory_features`` over the policy's history); zeros (no past) when not given.
+    ``memory`` (``memory_dim(config)``,): the config's memory features of this step
+    (``memory_features`` over the policy's history, then its ``contact.ContactMemory``);
+    zeros (no past) when not given.
 
     A config trained with cameras needs ``images/<cam>`` for each of its views (ValueError
     naming the missing ones); one trained without cameras ignores any images it is given.
@@ -162,8 +169,8 @@ def observation_inputs(
         out["images"] = torch.from_numpy(imgs[None]).to(device)
     ids = instruction_ids(instruction, config.vocab_buckets)
     out["instruction"] = torch.from_numpy(ids[None]).to(device)
-    if config.memory_steps:
-        n = MEMORY_DIM * config.memory_steps
+    n = memory_dim(config)
+    if n:
         mem = np.zeros(n, np.float32) if memory is None else np.asarray(memory, np.float32)
         out["memory"] = torch.from_numpy(mem.reshape(1, n)).to(device)
     return out

@@ -24,7 +24,7 @@ from haco_policy.haco.cgm import ComplianceGatedModulation, HapticContext
 from haco_policy.haco.config import ACTION_DIM, HacoConfig
 from haco_policy.haco.dit import ActionExpert
 from haco_policy.haco.encoders import HapticEncoder, InstructionEncoder, StateEncoder, VisionEncoder
-from haco_policy.haco.inputs import MEMORY_DIM
+from haco_policy.haco.inputs import memory_dim
 from haco_policy.haco.layers import key_bias
 
 
@@ -53,8 +53,8 @@ class HacoModel(nn.Module):
         self.instruction = InstructionEncoder(config.vocab_buckets, d)
         self.state = StateEncoder(d)
         self.memory = None
-        if config.memory_steps:
-            self.memory = nn.Linear(MEMORY_DIM * config.memory_steps, d)
+        if memory_dim(config):
+            self.memory = nn.Linear(memory_dim(config), d)
             nn.init.zeros_(self.memory.weight)  # at initialisation: the model without memory
             nn.init.zeros_(self.memory.bias)
         self.haptic = HapticEncoder(config) if config.use_haptics else None

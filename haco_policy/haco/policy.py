@@ -26,8 +26,9 @@ next chunk.
 With ``config.memory_steps`` the policy keeps the normalised EE positions of every step
 since ``reset()`` (as far back as the memory reaches) and gives the network their offsets
 ``memory_stride`` · k steps back, as training does (``inputs.memory_features``); so ``act``
-must see every step. ``predict_chunk`` has no history: its memory is zeros, the start of
-an episode.
+must see every step. With ``config.contact_memory`` it runs ``contact.ContactMemory``
+over every step's observation, as training runs it over an episode's frames.
+``predict_chunk`` has no history: its memory is zeros, the start of an episode.
 
 Determinism: ``reset()`` seeds the policy's own noise generator from torch's global RNG,
 so ``torch.manual_seed(s)`` before ``reset()`` fixes every chunk that follows.
@@ -42,6 +43,7 @@ import numpy as np
 import torch
 
 from haco_policy.haco.config import ACTION_DIM, HacoConfig
+from haco_policy.haco.contact import ContactMemory
 from haco_policy.haco.inputs import (
     ARM_POS,
     EE_POS_STATE,
@@ -86,18 +88,25 @@ class HacoPolicy:
         # as the memory reaches)
         cfg = self.config
         self._history: deque[np.ndarray] = deque(maxlen=cfg.memory_steps * cfg.memory_stride + 1)
+        self._contact = ContactMemory() if cfg.contact_memory else None
+        self._contact_now: np.ndarray | None = None
 
     def act(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
         """The next action of the current chunk; replans (with the RTC prefix) when it runs out."""
         cfg = self.config
         if cfg.memory_steps:
             self._history.append(normalize_state(obs["state"], self.norm)[EE_POS_STATE])
+        if self._contact is not None:
+            self._contact_now = self._contact.step(obs["state"], obs["tactile/wrench"])
         if not self._queue:
             memory = None
-            if cfg.memory_steps:
-                ee = np.stack(self._history)
-                now = np.array([len(ee) - 1])
-                memory = memory_features(ee, now, np.zeros(1, np.int64), cfg)[0]
+            if cfg.memory_steps or cfg.contact_memory:
+                memory = [self._contact_now] if cfg.contact_memory else []
+                if cfg.memory_steps:
+                    ee = np.stack(self._history)
+                    now = np.array([len(ee) - 1])
+                    memory.insert(0, memory_features(ee, now, np.zeros(1, np.int64), cfg)[0])
+                memory = np.concatenate(memory)
             y, actions = self._chunk(obs, self._prefix, memory)
             self._queue.extend(actions[: cfg.execute_steps].copy())
             n = cfg.rtc_prefix

@@ -31,8 +31,10 @@ from tqdm import tqdm
 from haco_bench.data import Dataset, DatasetUnion, feature_key
 from haco_bench.data.features import EXECUTED_KEY
 from haco_policy.haco.config import INTENT_DIM, HacoConfig
+from haco_policy.haco.contact import contact_features
 from haco_policy.haco.inputs import (
     ARM_POS,
+    CONTACT_DIM,
     EE_POS_STATE,
     HAND_ACTION,
     OBS_KEYS,
@@ -72,6 +74,7 @@ class TrainingWindows:
         arrays["intent"] = np.zeros((total, INTENT_DIM), np.float32)
         arrays["task"] = np.zeros(total, np.int64)
         hand_change = np.zeros(total, bool)  # the nominal hand targets change after frame t
+        contact = np.zeros((total, CONTACT_DIM * config.contact_memory), np.float32)
         views = [feature_key(f"images/{c}") for c in config.views]
         if views:
             s = config.image_size
@@ -85,6 +88,8 @@ class TrainingWindows:
             rows = slice(start, start + len(ep["action"]))
             for name, key in OBS_KEYS.items():
                 arrays[name][rows] = ep[feature_key(key)]
+            if config.contact_memory:  # from the raw observations, as a rollout reads them
+                contact[rows] = contact_features(arrays["state"][rows], arrays["wrench"][rows])
             arrays["target"][rows] = ep[config.target_key]
             executed = ep.get(EXECUTED_KEY, ep["action"])  # DART data: the command run
             arrays["intent"][rows] = compliant_intent(executed, ep["observation.state_next"])
@@ -110,9 +115,12 @@ class TrainingWindows:
             self.ref = (ref / self.stats["action.std"][ARM_POS]).astype(np.float32)
         norm = Normalizer(self.stats)
         self.inputs = normalize_inputs(arrays, norm, inplace=True)
-        if config.memory_steps:
-            ee = self.inputs["state"][:, EE_POS_STATE]
-            self.inputs["memory"] = memory_features(ee, np.arange(total), start_of, config)
+        if config.memory_steps or config.contact_memory:
+            memory = [contact]
+            if config.memory_steps:
+                ee = self.inputs["state"][:, EE_POS_STATE]
+                memory.insert(0, memory_features(ee, np.arange(total), start_of, config))
+            self.inputs["memory"] = np.concatenate(memory, axis=1)
         # with relative_arm the arm channels hold (A - mean) / std of the offset stats here;
         # batch() subtracts the window start's ref to make them z-scored offsets
         y = [norm.normalize("action", arrays["target"])]
