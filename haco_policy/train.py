@@ -99,8 +99,6 @@ def train(
         raise TrainError(f"decision_weight must be a number >= 1, got {decision_weight!r}")
     if not (isinstance(new_lr_scale, int | float) and 0.0 < new_lr_scale <= 1000.0):
         raise TrainError(f"new_lr_scale must be a number in (0, 1000], got {new_lr_scale!r}")
-    if new_lr_scale != 1.0 and not (init is not None and config):
-        raise TrainError("new_lr_scale applies to the inputs an init= run adds with config=")
     dev = resolve_device(device)
     out = Path(out)
     ds = open_datasets(dataset)
@@ -147,6 +145,8 @@ def train(
                 cfg = HacoConfig.from_dict(extra, base=cfg)
             except (TypeError, ValueError) as err:
                 raise TrainError(f"init: bad config {extra}: {one_line(err)}") from None
+    if saved is None and new_lr_scale != 1.0 and not (init is not None and config):
+        raise TrainError("new_lr_scale applies to the inputs an init= run adds with config=")
     check_dataset(cfg, ds, decisions=decision_weight > 1.0)
     out.mkdir(parents=True, exist_ok=True)
 
@@ -160,7 +160,8 @@ def train(
     # model, optimizer, EMA; weight decay on matrices only (not norms, biases, gates)
     torch.manual_seed(seed)
     model = HacoModel(cfg).to(dev)
-    added: set[str] = set()  # parameters the checkpoint lacks (init= with config=)
+    # parameters the init= checkpoint lacks (added by config=): their own param groups
+    added: set[str] = set(saved.get("added", [])) if saved is not None else set()
     if start_weights is not None:
         missing, unexpected = model.load_state_dict(start_weights, strict=False)
         new = [k for k in missing if not k.startswith("memory.")]
@@ -224,7 +225,7 @@ def train(
                 "ema": ema_model.state_dict() if ema_model is not None else None,
                 "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
                 "decision_weight": decision_weight, "init": run["init"],
-                "new_lr_scale": new_lr_scale,
+                "new_lr_scale": new_lr_scale, "added": sorted(added),
             }  # fmt: skip
             save_state(state_path, state)
             extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run,

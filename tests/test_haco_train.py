@@ -609,6 +609,14 @@ def test_contact_memory_fine_tune_matches_training_and_scales_the_new_lr(run, da
     np.testing.assert_allclose(moved[10.0]["memory.bias"], 1e-2, rtol=1e-2)
     np.testing.assert_allclose(moved[1.0]["memory.bias"], 1e-3, rtol=1e-2)
     assert max(v for k, v in moved[10.0].items() if not k.startswith("memory.")) <= 1e-3 * 1.001
+    # such a fine-tune resumes: 2 steps, then on to 4, equals 4 straight
+    kw = dict(base, new_lr_scale=10.0, lr=1e-3, checkpoint_every=2)
+    straight = train(dataset, tmp_path / "r4", **{**kw, "steps": 4})
+    split = train(dataset, tmp_path / "r2", **{**kw, "steps": 2})
+    train(dataset, split, **{**kw, "steps": 4, "resume": True, "config": None})
+    sa = torch.load(straight / "train_state.pt", weights_only=True)["model"]
+    sb = torch.load(split / "train_state.pt", weights_only=True)["model"]
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
     with pytest.raises(TrainError, match="new_lr_scale applies"):
         train(dataset, tmp_path / "s", new_lr_scale=10.0, config=TINY, steps=1, progress=False)
     with pytest.raises(TrainError, match="new_lr_scale must be"):

@@ -86,8 +86,8 @@ class HacoConfig:
     # from the current ones, projected (zero-initialised) into the state token; 0: none
     memory_steps: int = 0
     memory_stride: int = 8
-    # contact-height memory (haco_policy.haco.contact): per hand, how much lower its current
-    # contact sits than its earlier ones, through the same projection; off: none
+    # contact memory (haco_policy.haco.contact): per hand, its current contact's height and
+    # pad forces against its earlier contacts', through the same projection; off: none
     contact_memory: bool = False
     deform_size: int = 16  # R of the deformation maps
     # ablations (paper Table II); see the module docstring

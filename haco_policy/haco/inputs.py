@@ -117,7 +117,7 @@ def normalize_state(state: np.ndarray, norm: Normalizer, inplace: bool = False) 
 
 
 def memory_dim(config: HacoConfig) -> int:
-    """Width of the ``memory`` input: the EE memory, then the contact-height features."""
+    """Width of the ``memory`` input: the EE memory, then the contact memory."""
     return MEMORY_DIM * config.memory_steps + CONTACT_DIM * config.contact_memory
 
 

@@ -100,13 +100,15 @@ class HacoPolicy:
             self._contact_now = self._contact.step(obs["state"], obs["tactile/wrench"])
         if not self._queue:
             memory = None
-            if cfg.memory_steps or cfg.contact_memory:
-                memory = [self._contact_now] if cfg.contact_memory else []
+            if cfg.memory_steps or cfg.contact_memory:  # inputs.memory_dim's order
+                parts = []
                 if cfg.memory_steps:
                     ee = np.stack(self._history)
                     now = np.array([len(ee) - 1])
-                    memory.insert(0, memory_features(ee, now, np.zeros(1, np.int64), cfg)[0])
-                memory = np.concatenate(memory)
+                    parts.append(memory_features(ee, now, np.zeros(1, np.int64), cfg)[0])
+                if cfg.contact_memory:
+                    parts.append(self._contact_now)
+                memory = np.concatenate(parts)
             y, actions = self._chunk(obs, self._prefix, memory)
             self._queue.extend(actions[: cfg.execute_steps].copy())
             n = cfg.rtc_prefix

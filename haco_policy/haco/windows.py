@@ -115,12 +115,14 @@ class TrainingWindows:
             self.ref = (ref / self.stats["action.std"][ARM_POS]).astype(np.float32)
         norm = Normalizer(self.stats)
         self.inputs = normalize_inputs(arrays, norm, inplace=True)
-        if config.memory_steps or config.contact_memory:
-            memory = [contact]
+        if config.memory_steps or config.contact_memory:  # inputs.memory_dim's order
+            parts = []
             if config.memory_steps:
                 ee = self.inputs["state"][:, EE_POS_STATE]
-                memory.insert(0, memory_features(ee, np.arange(total), start_of, config))
-            self.inputs["memory"] = np.concatenate(memory, axis=1)
+                parts.append(memory_features(ee, np.arange(total), start_of, config))
+            if config.contact_memory:
+                parts.append(contact)
+            self.inputs["memory"] = np.concatenate(parts, axis=1)
         # with relative_arm the arm channels hold (A - mean) / std of the offset stats here;
         # batch() subtracts the window start's ref to make them z-scored offsets
         y = [norm.normalize("action", arrays["target"])]
