@@ -14,7 +14,9 @@ for the lift drives them apart, index below -0.1 rad). The summary lists every p
 the cap (index + middle pad force above 1 N, gaps up to 2 steps) with whether the thread
 held when it began, its median EE height and pad forces, and every lift attempt (a
 spread) with the lowest pad height it reached and the largest offset from the cap while
-spread. The expert's free sweep, for instance, presses about 3 mm lower than its
+spread, and the left brace: how far the left index and middle pads sit from the bottle's
+axis (against its radius), how often both hold the ring, and how far the bottle turned
+(an unbraced bottle turns with the cap). The expert's free sweep, for instance, presses about 3 mm lower than its
 threaded sweeps, with the index pad nearly slack; its grasp closes with the pads at the
 cap's origin height, on its axis.
 
@@ -40,6 +42,9 @@ from haco_bench.sim import constants as C  # noqa: E402
 from haco_policy import load_policy  # noqa: E402
 
 R_INDEX, R_MIDDLE = 6, 7  # right index / middle in C.PAD_GEOMS order
+L_INDEX, L_MIDDLE = 1, 2  # the left ones (the brace on the bottle's wall-top ring)
+BRACED_STEP = 100  # the brace is set by then (the expert's takes about 45 steps)
+BRACE_N = 0.5  # a left pad above this force holds the ring
 AA_INDEX, AA_MIDDLE = 40 + 6, 40 + 10  # their MCP_AA targets inside the action
 SPREAD_RAD = -0.1  # index MCP_AA command below this: a scissor spread (the lift)
 PRESS_N = 1.0  # index + middle pad force above this: the hand presses the cap
@@ -65,12 +70,16 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
         mujoco.mj_name2id(base.model, mujoco.mjtObj.mjOBJ_SITE, C.PAD_SITES[k])
         for k in (R_INDEX, R_MIDDLE)
     ]
+    left = [
+        mujoco.mj_name2id(base.model, mujoco.mjtObj.mjOBJ_SITE, C.PAD_SITES[k])
+        for k in (L_INDEX, L_MIDDLE)
+    ]
     over = tuple(sorted((inference or {}).items()))
     seed_globals(seed, policy)
     obs, info = env.reset(seed=seed)
     pol = load_policy(policy, env=env, **policy_kwargs(policy, seed, "cpu", over))
     pol.reset()
-    rows, release, failure, success = [], None, None, False
+    rows, brace, release, failure, success = [], [], None, None, False
     for t in range(base.task.spec.max_episode_steps):
         action = pol.act(obs)
         obs, _, terminated, truncated, info = env.step(action)
@@ -87,6 +96,9 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
             force[R_INDEX], force[R_MIDDLE], action[AA_INDEX], action[AA_MIDDLE],
         )  # fmt: skip
         rows.append(row)
+        xm = d.xmat[task.bottle]  # the bottle's yaw, and where the left pads are on it
+        axis = np.hypot(*(d.site_xpos[left][:, :2] - d.xpos[task.bottle][:2]).T)
+        brace.append((*(1000 * axis), force[L_INDEX], force[L_MIDDLE], np.arctan2(xm[3], xm[0])))
         if every and (t % every == 0 or terminated or truncated):
             print(
                 f"{t:4d} {'threaded' if threaded else 'free    '} turns {row[2]:.2f} psi {row[3]:5.2f}"
@@ -102,6 +114,14 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
             break
     env.close()
     r = np.array(rows, float)
+    br = np.array(brace, float)
+    late = br[BRACED_STEP:]
+    brace_summary = {
+        "wall_radius_mm": float(1000 * base.model.geom_size[task.wall, 0]),
+        "pad_axis_mm": (float(np.median(late[:, 0])), float(np.median(late[:, 1]))),
+        "loaded": float(np.mean((late[:, 2] > BRACE_N) & (late[:, 3] > BRACE_N))),
+        "yaw_drift_deg": float(np.degrees(np.unwrap(br[:, 4])[-1] - br[0, 4])),
+    }
     presses = []
     for a, b in segments(r[:, 7] + r[:, 8] > PRESS_N, GAP_STEPS):
         s = r[a : b + 1]
@@ -120,6 +140,7 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
     return {
         "release": release, "success": success, "failure": failure, "steps": len(rows),
         "progress": float(info.get("progress", 0.0)), "presses": presses, "lifts": lifts,
+        "brace": brace_summary,
     }  # fmt: skip
 
 
@@ -145,6 +166,13 @@ def main() -> None:
             f" psi {p['psi'][0]:.2f}->{p['psi'][1]:.2f}  median ee_z {p['ee_z']:.4f}"
             f"  F index {p['index_n']:.1f} middle {p['middle_n']:.1f} N"
         )
+    b = out["brace"]
+    print(
+        f"left brace (from step {BRACED_STEP}; bottle radius {b['wall_radius_mm']:.1f} mm):"
+        f" index/middle pads {b['pad_axis_mm'][0]:.1f}/{b['pad_axis_mm'][1]:.1f} mm from the"
+        f" axis (median), both above {BRACE_N} N {100 * b['loaded']:.0f} % of steps,"
+        f" bottle yaw drift {b['yaw_drift_deg']:+.1f} deg"
+    )
     print(f"lift attempts (index MCP_AA < {SPREAD_RAD}): {len(out['lifts'])}")
     for s in out["lifts"]:
         a, b = s["steps"]

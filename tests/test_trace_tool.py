@@ -30,5 +30,8 @@ def test_expert_trace_has_threaded_presses_one_free_sweep_and_one_lift():
     # the free sweep presses lower than the early threaded ones: the cue the policy learns
     early = min(p["ee_z"] for p in threaded[:3])
     assert free[0]["ee_z"] < early - 0.002
+    brace = out["brace"]  # both left pads hold the ring's edge, and the bottle stays put
+    assert brace["loaded"] > 0.9 and abs(brace["yaw_drift_deg"]) < 10.0
+    assert all(abs(r - brace["wall_radius_mm"]) < 4.0 for r in brace["pad_axis_mm"])
     assert len(out["lifts"]) == 1 and not out["lifts"][0]["threaded"]
     assert out["lifts"][0]["lowest_pad_mm"] < 5.0 and out["lifts"][0]["max_off_mm"] < 5.0
