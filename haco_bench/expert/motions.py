@@ -255,10 +255,18 @@ def bottle_brace(
 ) -> Iterator[np.ndarray]:
     """Actions that bring the left fingertips down on the bottle's wall-top ring
     `radius_m` from the axis on the +y side and press `depth_m` into it (a force-blind
-    pose: it goes through the wall). The right hand holds its pose."""
+    pose: it goes through the wall). The right hand holds its pose.
+
+    The fingertips come straight down from 4 cm above the ring. Coming in on a slant from
+    the +y side (the shared default) they still move toward the axis as they land, and
+    friction drags the bottle 3-5 mm away; on a narrow bottle (the index pad near the
+    wall's edge) the brace then slips off in the first sweeps and the bottle turns with
+    the cap."""
     task, d = env.unwrapped.task, env.unwrapped.data
     top_ring = d.xpos[task.bottle] + [0.0, radius_m, task.spec.bottle.half_height_m]
-    yield from fingertip_brace(env, top_ring, depth_m=depth_m, steps=steps)
+    yield from fingertip_brace(
+        env, top_ring, depth_m=depth_m, steps=steps, approach_offset=(0.0, 0.0, 0.04)
+    )
 
 
 def with_left(actions: Iterator[np.ndarray], left: np.ndarray) -> Iterator[np.ndarray]:
