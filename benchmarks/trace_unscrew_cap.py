@@ -16,9 +16,9 @@ held when it began, its median EE height and pad forces, and every lift attempt 
 spread) with the lowest pad height it reached and the largest offset from the cap while
 spread, and the left brace: how far the left index and middle pads sit from the bottle's
 axis (against its radius), how often both hold the ring, and how far the bottle turned
-(an unbraced bottle turns with the cap). The expert's free sweep, for instance, presses about 3 mm lower than its
-threaded sweeps, with the index pad nearly slack; its grasp closes with the pads at the
-cap's origin height, on its axis.
+(an unbraced bottle turns with the cap). The expert's free sweep, for instance, presses
+about 3 mm lower than its threaded sweeps, with the index pad nearly slack; its grasp
+closes with the pads at the cap's origin height, on its axis.
 
     python benchmarks/trace_unscrew_cap.py --policy assets/policies/haco-unscrew-cap --seed 500000
     python benchmarks/trace_unscrew_cap.py --policy expert --seed 500000 --every 0
@@ -115,7 +115,7 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
     env.close()
     r = np.array(rows, float)
     br = np.array(brace, float)
-    late = br[BRACED_STEP:]
+    late = br[min(BRACED_STEP, len(br) - 1) :]  # an episode that ended sooner: its last step
     brace_summary = {
         "wall_radius_mm": float(1000 * base.model.geom_size[task.wall, 0]),
         "pad_axis_mm": (float(np.median(late[:, 0])), float(np.median(late[:, 1]))),
