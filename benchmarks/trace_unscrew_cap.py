@@ -39,6 +39,7 @@ from haco_bench.eval.episode import policy_kwargs, seed_globals  # noqa: E402
 from haco_bench.expert.motions import hand_yaw  # noqa: E402
 from haco_bench.expert.recorder import TIMEOUT, make_env  # noqa: E402
 from haco_bench.sim import constants as C  # noqa: E402
+from haco_bench.tasks.unscrew_cap import yaw_rad  # noqa: E402
 from haco_policy import load_policy  # noqa: E402
 
 R_INDEX, R_MIDDLE = 6, 7  # right index / middle in C.PAD_GEOMS order
@@ -96,9 +97,11 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
             force[R_INDEX], force[R_MIDDLE], action[AA_INDEX], action[AA_MIDDLE],
         )  # fmt: skip
         rows.append(row)
-        xm = d.xmat[task.bottle]  # the bottle's yaw, and where the left pads are on it
+        # where the left pads are on the bottle, and the bottle's yaw
         axis = np.hypot(*(d.site_xpos[left][:, :2] - d.xpos[task.bottle][:2]).T)
-        brace.append((*(1000 * axis), force[L_INDEX], force[L_MIDDLE], np.arctan2(xm[3], xm[0])))
+        brace.append(
+            (*(1000 * axis), force[L_INDEX], force[L_MIDDLE], yaw_rad(d.xmat[task.bottle]))
+        )
         if every and (t % every == 0 or terminated or truncated):
             print(
                 f"{t:4d} {'threaded' if threaded else 'free    '} turns {row[2]:.2f} psi {row[3]:5.2f}"

@@ -26,6 +26,7 @@ import numpy as np  # noqa: E402
 
 from haco_bench.eval.schema import load_result  # noqa: E402
 from haco_bench.expert.recorder import make_env  # noqa: E402
+from haco_bench.tasks.unscrew_cap import yaw_rad  # noqa: E402
 
 ENV_ID = "HACo/UnscrewCap-v0"
 PARAMS = ("x_mm", "y_mm", "yaw_deg", "radius_mm", "mass_kg", "friction", "tightness_nm")
@@ -41,11 +42,10 @@ def seed_params(seeds) -> dict[int, dict[str, float]]:
             env.reset(seed=s)
             base = env.unwrapped
             t, m, d = base.task, base.model, base.data
-            xm = d.xmat[t.bottle]
             out[s] = {
                 "x_mm": 1000 * float(d.xpos[t.bottle][0]),
                 "y_mm": 1000 * float(d.xpos[t.bottle][1]),
-                "yaw_deg": float(np.degrees(np.arctan2(xm[3], xm[0]))),
+                "yaw_deg": float(np.degrees(yaw_rad(d.xmat[t.bottle]))),
                 "radius_mm": 1000 * float(m.geom_size[t.wall, 0]),
                 "mass_kg": float(m.body_mass[t.bottle]),
                 "friction": float(m.geom_friction[t.object_geoms[0], 0]),

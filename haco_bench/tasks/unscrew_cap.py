@@ -108,6 +108,12 @@ def tilt_deg(xmat: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(xmat.reshape(3, 3)[2, 2], -1.0, 1.0))))
 
 
+def yaw_rad(xmat: np.ndarray) -> float:
+    """A body's heading about the world vertical (its x axis projected on the table), rad."""
+    m = xmat.reshape(3, 3)
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
 class UnscrewCap(Task):
     name = "unscrew_cap"
     spec_cls = UnscrewCapSpec
