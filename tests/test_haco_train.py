@@ -249,11 +249,17 @@ def test_train_argument_errors_and_cli(dataset, tmp_path, capsys):
 
 def test_haco_bench_evaluate_runs_a_checkpoint(run, tmp_path):
     """The checkpoint directory as an evaluate spec: cameras on, the same rows in-process
-    and in two fresh worker processes (torch's global RNG is seeded per episode)."""
+    and in two fresh worker processes (torch's global RNG is seeded per episode, and an
+    in-process episode runs on one thread, as the workers do, whatever the caller set)."""
     from haco_bench.eval import EvalError, evaluate
 
     kw = dict(episodes=2, max_steps=10, images=True, image_size=32, progress=False)
-    a = evaluate(str(run), "UnscrewCap-v0", out=tmp_path / "a.json", **kw)
+    torch.set_num_threads(2)
+    try:
+        a = evaluate(str(run), "UnscrewCap-v0", out=tmp_path / "a.json", **kw)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(1)
     b = evaluate(str(run), "UnscrewCap-v0", out=tmp_path / "b.json", workers=2, **kw)
     rows = lambda r: [
         {k: v for k, v in e.items() if k != "wall_s"}

@@ -61,14 +61,19 @@ def policy_kwargs(
 
 
 def seed_globals(seed: int, policy: str) -> None:
-    """Seed numpy's and torch's global generators. torch is imported first for every
-    policy that may use it: seeding only an already imported torch left the first episode
-    of each worker process unseeded, so results depended on how episodes met workers."""
+    """Seed numpy's and torch's global generators, and run torch on one intra-op thread.
+    torch is imported first for every policy that may use it: seeding only an already
+    imported torch left the first episode of each worker process unseeded, so results
+    depended on how episodes met workers. The thread count changes how torch's CPU
+    kernels sum, so an in-process episode (``--workers 1``, the trace tool, takeover
+    collection) on torch's default threads drifted from the same episode in a
+    single-threaded worker process (a HACo checkpoint: drop at step 652, not 580)."""
     np.random.seed(seed % 2**32)
     if policy not in BUILTIN_POLICIES or "torch" in sys.modules:
         import torch
 
         torch.manual_seed(seed)
+        torch.set_num_threads(1)
 
 
 def run_episode(job: EpisodeJob) -> dict[str, Any]:
