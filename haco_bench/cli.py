@@ -54,6 +54,7 @@ def _collect(args: argparse.Namespace) -> int:
     command += [] if noise is None else ["--action-noise", *map(str, noise)]
     command += [] if args.takeover is None else ["--takeover", args.takeover]
     command += ["--takeover-at", args.takeover_at] if args.takeover_at != "press-end" else []
+    command += [] if args.seed_start is None else ["--seed-start", str(args.seed_start)]
     try:
         res = collect(
             args.task,
@@ -68,6 +69,7 @@ def _collect(args: argparse.Namespace) -> int:
             noise=noise,
             takeover=args.takeover,
             takeover_rule=TakeoverRule(at_press_start=args.takeover_at == "press-start"),
+            seed_start=args.seed_start,
             progress=not args.no_progress,
             command=command,
         )
@@ -219,6 +221,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--takeover-at", choices=["press-end", "press-start"], default="press-end",
                    help="after the release, take over at the end of the policy's first press "
                         "and lift, or 10 steps into it and finish that sweep, then lift")  # fmt: skip
+    p.add_argument("--seed-start", type=int, default=None, metavar="S",
+                   help="attempt i uses seed S + i (default: the task's collect_seed_start); "
+                        "must not reach the task's eval seeds")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_collect)
     sub.add_parser(

@@ -1,8 +1,8 @@
 """`haco-bench collect`: record expert episodes into a LeRobot v3 dataset (DESIGN §6-§7).
 
 What a dataset holds. ``--episodes N`` means N *attempts*: attempt ``i`` (0-based) rolls
-out the expert on seed ``spec.collect_seed_start + i``. Attempts are written in attempt
-order; by default only successful attempts become episodes (a failed one is recorded as
+out the expert on seed ``seed_start + i`` (``--seed-start``, by default the spec's
+``collect_seed_start``). Attempts are written in attempt order; by default only successful attempts become episodes (a failed one is recorded as
 attempted and dropped), with ``keep_failures`` every attempt is an episode. Because each
 attempt's seed is fixed by its index and every attempt runs in a fresh env, the dataset is
 the same (byte for byte, except the provenance in ``info.json``) whatever the number of
@@ -254,6 +254,7 @@ def collect(
     noise: Sequence[float] | None = None,
     takeover: str | None = None,
     takeover_rule: TakeoverRule | None = None,
+    seed_start: int | None = None,
     progress: bool = True,
     command: Sequence[str] | None = None,
     recorder: Recorder = record_episode,
@@ -267,6 +268,9 @@ def collect(
     expert's own command as ``action``). ``takeover``: a checkpoint directory that drives
     each attempt until the expert takes over (:mod:`haco_bench.expert.takeover`; only the
     expert's steps are recorded) under ``takeover_rule`` (default ``TakeoverRule()``).
+    ``seed_start``: attempt i's seed is ``seed_start + i`` (default the spec's
+    ``collect_seed_start``), e.g. to add episodes of new seeds in a second dataset; the
+    range may not touch the task's eval seeds.
     ``recorder`` must be a picklable top-level function with
     :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook; with
     ``takeover`` it also gets the policy).
@@ -281,6 +285,7 @@ def collect(
     require_int("--workers", workers, CollectError)
     require_int("--image-size", image_size, CollectError)
     require_int("--max-steps", max_steps, CollectError, allow_none=True)
+    require_int("--seed-start", seed_start, CollectError, minimum=0, allow_none=True)
     if mode not in MODES:
         raise CollectError(f"--mode must be one of {list(MODES)}, got {mode!r}")
     if noise is not None:
@@ -307,6 +312,15 @@ def collect(
     cameras = tuple(C.CAMERAS) if images else ()
     env = HACoEnv(task=task, cameras=cameras, image_size=image_size)
     spec = env.task.spec
+    if seed_start is None:
+        seed_start = spec.collect_seed_start
+    evals = spec.eval_seeds
+    if seed_start < evals[-1] + 1 and evals[0] < seed_start + episodes:
+        env.close()
+        raise CollectError(
+            f"seeds {seed_start}..{seed_start + episodes - 1} overlap {env_id}'s eval seeds "
+            f"{evals[0]}..{evals[-1]}: pick another --seed-start"
+        )
     rule = takeover_rule or TakeoverRule()
     if takeover is not None:
         takeover_config = _check_takeover(takeover, env, mode, noise, rule)
@@ -321,7 +335,7 @@ def collect(
         "cameras": list(cameras),
         "image_size": image_size if cameras else None,
         "max_steps": max_steps or spec.max_episode_steps,
-        "seed_start": spec.collect_seed_start,
+        "seed_start": seed_start,
     }
     if noise is not None:  # absent (not null) without noise: older datasets still resume
         config["action_noise"] = {"arm_m": noise[0], "hand_rad": noise[1], "corr": NOISE_CORR}
@@ -347,14 +361,14 @@ def collect(
                 command=sys.argv if command is None else command,
             ),
         )
-        attempts = _reconcile(root, attempts, writer.existing_episodes(), spec.collect_seed_start)
+        attempts = _reconcile(root, attempts, writer.existing_episodes(), seed_start)
         _write_state(root, config, attempts)
         done_before = len(attempts)
         successes = sum(bool(a["success"]) for a in attempts)
         jobs = [
             (
                 task,
-                spec.collect_seed_start + i,
+                seed_start + i,
                 mode,
                 cameras,
                 image_size,
@@ -378,7 +392,7 @@ def collect(
             bar.set_postfix_str(f"ok={successes}/{len(attempts)}")
             results = stack.enter_context(contextlib.closing(in_order(recorder, jobs, workers)))
             for i, (frames, meta) in enumerate(results, done_before):
-                if int(meta["seed"]) != spec.collect_seed_start + i:
+                if int(meta["seed"]) != seed_start + i:
                     raise RuntimeError(f"recorder returned seed {meta['seed']} for attempt {i}")
                 success = bool(meta["success"])
                 failure = None if success else str(meta.get("failure") or TIMEOUT)

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,26 @@ def test_failures_dropped_by_default_kept_on_request(tmp_path):
     assert eps.column("seed").to_pylist() == [0, 1, 2]
     assert eps.column("success").to_pylist() == [False, True, False]
     assert eps.column("failure").to_pylist() == ["timeout", None, "timeout"]
+
+
+def test_seed_start_shifts_the_seeds_and_keeps_off_the_eval_seeds(tmp_path, capsys):
+    root = tmp_path / "later"
+    r = collect("unscrew_cap", 3, root, recorder=fake_record, images=False, seed_start=200, **SHORT)
+    assert (r.attempts, r.episodes) == (3, 1) and _seeds(root) == [201]
+    assert [a["seed"] for a in _state(root)["attempts"]] == [200, 201, 202]
+    assert _state(root)["config"]["seed_start"] == 200
+    args = ["--task", "unscrew_cap", "--episodes", "3", "--out", str(root), "--no-images"]
+    args += ["--max-steps", "30", "--no-progress"]
+    assert "seed_start=200, not 0" in _error(capsys, *args)  # a resume keeps its seeds
+    first = tomllib.loads((REPO / "tasks" / "unscrew_cap.toml").read_text())["eval_seed_start"]
+    new = str(tmp_path / "y")
+    assert f"overlap HACo/UnscrewCap-v0's eval seeds {first}.." in _error(
+        capsys, *args[:4], "--out", new, *args[6:], "--seed-start", str(first - 2)
+    )
+    assert "--seed-start must be a non-negative integer, got -1" in _error(
+        capsys, *args[:4], "--out", new, *args[6:], "--seed-start", "-1"
+    )
+    assert not (tmp_path / "y").exists()
 
 
 def _children(pid: int) -> list[int]:
