@@ -2,8 +2,9 @@
 
 What a dataset holds. ``--episodes N`` means N *attempts*: attempt ``i`` (0-based) rolls
 out the expert on seed ``seed_start + i`` (``--seed-start``, by default the spec's
-``collect_seed_start``). Attempts are written in attempt order; by default only successful attempts become episodes (a failed one is recorded as
-attempted and dropped), with ``keep_failures`` every attempt is an episode. Because each
+``collect_seed_start``). Attempts are written in attempt order; by default only
+successful attempts become episodes (a failed one is recorded as attempted and dropped),
+with ``keep_failures`` every attempt is an episode. Because each
 attempt's seed is fixed by its index and every attempt runs in a fresh env, the dataset is
 the same (byte for byte, except the provenance in ``info.json``) whatever the number of
 worker processes.
@@ -315,7 +316,7 @@ def collect(
     if seed_start is None:
         seed_start = spec.collect_seed_start
     evals = spec.eval_seeds
-    if seed_start < evals[-1] + 1 and evals[0] < seed_start + episodes:
+    if seed_start <= evals[-1] and evals[0] < seed_start + episodes:  # the ranges meet
         env.close()
         raise CollectError(
             f"seeds {seed_start}..{seed_start + episodes - 1} overlap {env_id}'s eval seeds "
