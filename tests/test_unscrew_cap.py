@@ -261,3 +261,57 @@ def test_reset_randomises_and_clears_thread(env):
     assert r1[0] != r2[0] and not np.allclose(r1[1], r2[1]) and r1[2] != r2[2]
     assert d.eq_active[t.eq_thread] == 1 and abs(t.turns(d)) < 1e-3
     assert np.all(d.xfrc_applied == 0)
+
+
+def test_try_lift_plan_tries_on_the_thread_then_lifts_the_loose_cap():
+    """With ``plan.try_lift_turns`` (a variant the shipped TOML leaves off) the expert tries
+    the scissor lift at the end of each sweep from 1.2 turns on: a try on a cap still on its thread slips off the skirt (the cap and
+    the bottle stay down: no strip, no drop) and the hand goes back to turning; the try
+    after the release lifts the cap off."""
+    import dataclasses
+
+    from haco_bench.expert.recorder import make_env
+    from haco_policy import load_policy
+
+    env = make_env("unscrew_cap", cameras=())
+    task = env.unwrapped.task
+    plan = dataclasses.replace(task.spec.plan, try_lift_turns=1.2)
+    task.spec = dataclasses.replace(task.spec, plan=plan)
+    obs, info = env.reset(seed=0)
+    policy = load_policy("expert", env=env)
+    policy.reset()
+    d = env.unwrapped.data
+    z_bottle = d.xpos[task.bottle][2]
+    spread, threaded, bottle_up = [], [], 0.0
+    for _ in range(1000):
+        action = policy.act(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        spread.append(action[46] < -0.1)  # the right index spreads: a scissor grasp
+        threaded.append(task.threaded(d))
+        bottle_up = max(bottle_up, d.xpos[task.bottle][2] - z_bottle)
+        if terminated or truncated:
+            break
+    env.close()
+    assert info["success"], info.get("failure")
+    spread = np.array(spread)
+    starts = np.flatnonzero(spread[1:] & ~spread[:-1]) + 1
+    assert len(starts) >= 2, "at least one try on the thread, then the lift"
+    assert threaded[starts[0]] and not threaded[starts[-1]]
+    assert bottle_up < 0.005  # a failed try does not lift the bottle with the cap
+
+
+def test_plan_keys_with_defaults_may_be_left_out_and_others_may_not(tmp_path):
+    """The shipped TOML leaves the try-lift variant's keys out (off); a required key
+    left out is still a one-line error."""
+    from haco_bench.errors import InvalidTaskSpec
+    from haco_bench.paths import tasks_dir
+    from haco_bench.tasks.spec import load_spec
+    from haco_bench.tasks.unscrew_cap import UnscrewCapSpec
+
+    spec = load_spec(UnscrewCapSpec, "unscrew_cap")
+    assert spec.plan.try_lift_turns == 0.0 and spec.plan.try_rise_m == 0.015
+    text = (tasks_dir() / "unscrew_cap.toml").read_text()
+    bad = tmp_path / "unscrew_cap.toml"
+    bad.write_text("\n".join(ln for ln in text.splitlines() if not ln.startswith("press_depth_m")))
+    with pytest.raises(InvalidTaskSpec, match=r"missing keys \['press_depth_m'\]"):
+        load_spec(UnscrewCapSpec, "unscrew_cap", bad)

@@ -80,9 +80,13 @@ def scissor_hand_q(spread_rad: float) -> np.ndarray:
     return q
 
 
+SCISSOR_GRASP_STEPS = 41  # cap_scissor_lift's steps before the rise: approach, spread, close
+LIFT_M, LIFT_STEP_M, LIFT_HOLD_STEPS = 0.06, 0.0017, 20  # its rise: how far, per step, held
+
+
 def cap_scissor_lift(
-    env, *, psi_rad: float | None = None, squeeze_rad: float = 0.0, lift_m: float = 0.06,
-    hold_steps: int = 20, track_cap: bool = False,
+    env, *, psi_rad: float | None = None, squeeze_rad: float = 0.0, lift_m: float = LIFT_M,
+    hold_steps: int = LIFT_HOLD_STEPS, track_cap: bool = False,
 ) -> Iterator[np.ndarray]:  # fmt: skip
     """Actions that take the cap between the index and middle fingertips (a scissor
     grasp: the fingers spread, straddle the skirt, and adduct to `-squeeze_rad`, a pose
@@ -119,15 +123,15 @@ def cap_scissor_lift(
     yield from move(8, 0.04, track=track_cap)
     yield from move(8, 0.04, scissor_hand_q(0.22), track=track_cap)
     yield from move(15, 0.0, track=track_cap)
-    yield from move(10, 0.0, scissor_hand_q(-squeeze_rad))
-    yield from move(round(lift_m / 0.0017), lift_m)
+    yield from move(10, 0.0, scissor_hand_q(-squeeze_rad))  # SCISSOR_GRASP_STEPS in all
+    yield from move(round(lift_m / LIFT_STEP_M), lift_m)
     yield from move(hold_steps, lift_m)
 
 
 def cap_press_turn(
     env, *, depth_m: float = 0.004, sweep_rad: float = 3.0, speed_rad_s: float = 2.0,
     clearance_m: float = 0.015, cycles: int = 12, resume: bool = False,
-    continue_sweep: bool = False,
+    continue_sweep: bool = False, stop_turns: float = 0.0,
 ) -> Iterator[np.ndarray]:  # fmt: skip
     """Actions (62,) that unscrew the cap by press-and-turn regrasp cycles.
 
@@ -144,6 +148,8 @@ def cap_press_turn(
 
     It stops after `cycles` sweeps, or after the first sweep that began with the thread
     already run out: the way a person turns until the cap spins loose before lifting it.
+    With ``stop_turns`` > 0 it also stops at the end of any sweep (the hand still
+    pressing) once the cap is that many turns out (the try-lift plan, `UnscrewCap.plan`).
     That last, free sweep makes the release perceptible to a policy that learns from
     these demonstrations. The cap has dropped onto the neck (about 4 mm), so the
     pressing hand sits lower, and the index pad goes slack. Stopping at the sweep in
@@ -203,7 +209,7 @@ def cap_press_turn(
         if continue_sweep and k == 0:  # the rest of the sweep the hand is in
             n = max(1, round((sweep_rad - psi0) / (speed_rad_s * dt)))
         yield from move(n, sweep_rad, -depth_m)
-        if free:
+        if free or (stop_turns and task.turns(d) >= stop_turns):
             return
         yield from move(4, sweep_rad, clearance_m)
         state["top"] = d.xpos[task.cap] + [0.0, 0.0, 0.004]  # follow the rising cap
@@ -269,12 +275,17 @@ def bottle_brace(
     )
 
 
+def with_left_one(a: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """A copy of action `a` with the left arm and hand commands of `left`."""
+    a = a.copy()
+    a[0:9], a[18:40] = left[0:9], left[18:40]
+    return a
+
+
 def with_left(actions: Iterator[np.ndarray], left: np.ndarray) -> Iterator[np.ndarray]:
     """`actions` with the left arm and hand commands replaced by those of `left`."""
     for a in actions:
-        a = a.copy()
-        a[0:9], a[18:40] = left[0:9], left[18:40]
-        yield a
+        yield with_left_one(a, left)
 
 
 # Left hand wrapping the bottle from +y: palm normal -y, fingers pointing back (-x),

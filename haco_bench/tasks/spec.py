@@ -89,9 +89,14 @@ def _convert(value: Any, hint: Any, where: str) -> Any:
 
 def _build(cls: type, table: dict, where: str) -> Any:
     hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
+    fields = dataclasses.fields(cls)
+    names = {f.name for f in fields}
     unknown = sorted(set(table) - names)
-    missing = sorted(n for n in names - set(table))
+    missing = sorted(  # a field with a default may be left out
+        f.name for f in fields
+        if f.name not in table
+        and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    )  # fmt: skip
     if unknown or missing:
         raise InvalidTaskSpec(f"{where}: unknown keys {unknown}, missing keys {missing}")
     return cls(**{k: _convert(v, hints[k], f"{where}.{k}") for k, v in table.items()})

@@ -24,6 +24,7 @@ from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
+MAX_TRIES = 8  # the try-lift plan's tries before it gives up
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
 # Thread and cap weld: near-hard (impedance 0.999+) and fast (2 timesteps). MuJoCo's soft
 # constraints scale with the effective mass, and the follower and cap weigh grams, so
@@ -86,6 +87,13 @@ class Plan:
     squeeze_rad: float  # scissor adduction past closed while lifting
     brace_depth_m: float  # left fingertip target below the bottle's wall-top ring
     brace_radius_m: float  # where on the ring, from the axis
+    # A variant, off unless the TOML sets it (README, "An expert that tries the lift"). 0:
+    # turn until one whole sweep began with the thread run out, then lift. > 0: from the
+    # first sweep that ends with the cap this many turns out, try the scissor lift at the
+    # end of every sweep; a cap still on its thread stays put as the pads slide up its
+    # skirt, and the hand goes back to turning
+    try_lift_turns: float = 0.0
+    try_rise_m: float = 0.015  # how far a try lifts before it looks whether the cap came
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -325,7 +333,15 @@ class UnscrewCap(Task):
     def plan(self, env):
         """The scripted, force-blind operator plan: the left fingertips brace the bottle on
         its wall-top ring; the right hand turns the cap in press-and-turn regrasp cycles
-        until the thread runs out, then lifts it off in a scissor grasp (haco_bench.expert)."""
+        until the thread runs out, then lifts it off in a scissor grasp (haco_bench.expert).
+
+        With ``plan.try_lift_turns`` > 0 the lift is tried instead: at the end of every
+        sweep from that many turns on, the fingers close on the skirt (to touching, not
+        through it) and rise ``try_rise_m``. A cap on its thread stays on the bottle while
+        the pads slide up off its skirt, and the hand goes back to turning; a loose cap
+        comes along (judged against the bottle, which a pull may lift a few millimetres)
+        and is lifted off. What decides the next move is then in the fingertips' wrench
+        at that moment, not in how many sweeps came before."""
         from haco_bench.expert.motions import (
             bottle_brace,
             cap_press_turn,
@@ -338,11 +354,50 @@ class UnscrewCap(Task):
         for left in bottle_brace(env, depth_m=p.brace_depth_m, radius_m=p.brace_radius_m):
             yield left
         turn = cap_press_turn(
-            env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s
-        )
+            env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
+            stop_turns=p.try_lift_turns,
+        )  # fmt: skip
         yield from with_left(turn, left)
-        if not self.threaded(env.unwrapped.data):
+        if p.try_lift_turns:
+            yield from self._tries(env, left)
+        elif not self.threaded(env.unwrapped.data):
             yield from with_left(cap_scissor_lift(env, squeeze_rad=p.squeeze_rad), left)
+
+    def _tries(self, env, left):
+        """The try-lift plan's end (see `plan`), from a sweep's end with the cap
+        ``try_lift_turns`` out: try, and turn one more sweep after each failed try."""
+        from haco_bench.expert.motions import (
+            LIFT_HOLD_STEPS,
+            LIFT_M,
+            LIFT_STEP_M,
+            SCISSOR_GRASP_STEPS,
+            cap_press_turn,
+            cap_scissor_lift,
+            with_left,
+            with_left_one,
+        )
+
+        p, d = self.spec.plan, env.unwrapped.data
+        for _ in range(MAX_TRIES):
+            if self.turns(d) < p.try_lift_turns:  # the sweeps ran out first
+                return
+            a, z0 = None, 0.0
+            grasp = cap_scissor_lift(env, squeeze_rad=0.0, lift_m=p.try_rise_m, hold_steps=8)
+            for k, a in enumerate(grasp):
+                if k == SCISSOR_GRASP_STEPS:  # the fingers have closed: the rise starts
+                    z0 = d.xpos[self.cap][2] - d.xpos[self.bottle][2]
+                yield with_left_one(a, left)
+            if d.xpos[self.cap][2] - d.xpos[self.bottle][2] - z0 > 0.5 * p.try_rise_m:
+                n = round((LIFT_M - p.try_rise_m) / LIFT_STEP_M)  # it came along: lift it off
+                for i in range(n + LIFT_HOLD_STEPS):
+                    a[11] += LIFT_STEP_M if i < n else 0.0
+                    yield with_left_one(a, left)
+                return
+            turn = cap_press_turn(
+                env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
+                resume=True, stop_turns=p.try_lift_turns,
+            )  # fmt: skip
+            yield from with_left(turn, left)
 
     def takeover_plan(self, env, lift_now: bool = False, in_press: bool = False):
         """The plan taken up from whatever state another controller (a policy) left: the
