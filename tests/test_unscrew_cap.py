@@ -315,3 +315,11 @@ def test_plan_keys_with_defaults_may_be_left_out_and_others_may_not(tmp_path):
     bad.write_text("\n".join(ln for ln in text.splitlines() if not ln.startswith("press_depth_m")))
     with pytest.raises(InvalidTaskSpec, match=r"missing keys \['press_depth_m'\]"):
         load_spec(UnscrewCapSpec, "unscrew_cap", bad)
+
+
+def test_scissor_grasp_steps_counts_the_lift_before_its_rise(env):
+    """The try-lift plan reads the cap's height when the fingers have closed, at step
+    SCISSOR_GRASP_STEPS of cap_scissor_lift: with no rise and no hold that is all of it."""
+    from haco_bench.expert.motions import SCISSOR_GRASP_STEPS
+
+    assert len(list(cap_scissor_lift(env, lift_m=0.0, hold_steps=0))) == SCISSOR_GRASP_STEPS
