@@ -265,9 +265,9 @@ def test_reset_randomises_and_clears_thread(env):
 
 def test_try_lift_plan_tries_on_the_thread_then_lifts_the_loose_cap():
     """With ``plan.try_lift_turns`` (a variant the shipped TOML leaves off) the expert tries
-    the scissor lift at the end of each sweep from 1.2 turns on: a try on a cap still on its thread slips off the skirt (the cap and
-    the bottle stay down: no strip, no drop) and the hand goes back to turning; the try
-    after the release lifts the cap off."""
+    the scissor lift at the end of each sweep from 1.2 turns on: a try on a cap still on
+    its thread slips off the skirt (the cap and the bottle stay down: no strip, no drop)
+    and the hand goes back to turning; the try after the release lifts the cap off."""
     import dataclasses
 
     from haco_bench.expert.recorder import make_env

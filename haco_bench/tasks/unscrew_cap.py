@@ -25,6 +25,7 @@ from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_fo
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 MAX_TRIES = 8  # the try-lift plan's tries before it gives up
+TRY_HOLD_STEPS = 8  # a try holds at the top this long before it judges the cap's rise
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
 # Thread and cap weld: near-hard (impedance 0.999+) and fast (2 timesteps). MuJoCo's soft
 # constraints scale with the effective mass, and the follower and cap weigh grams, so
@@ -382,7 +383,9 @@ class UnscrewCap(Task):
             if self.turns(d) < p.try_lift_turns:  # the sweeps ran out first
                 return
             a, z0 = None, 0.0
-            grasp = cap_scissor_lift(env, squeeze_rad=0.0, lift_m=p.try_rise_m, hold_steps=8)
+            grasp = cap_scissor_lift(
+                env, squeeze_rad=0.0, lift_m=p.try_rise_m, hold_steps=TRY_HOLD_STEPS
+            )
             for k, a in enumerate(grasp):
                 if k == SCISSOR_GRASP_STEPS:  # the fingers have closed: the rise starts
                     z0 = d.xpos[self.cap][2] - d.xpos[self.bottle][2]
