@@ -15,6 +15,9 @@ from __future__ import annotations
 
 import argparse
 
+import haco_bench  # noqa: F401  (pins the CPU kernels before numpy loads)
+
+# isort: split
 import numpy as np
 import torch
 

@@ -16,10 +16,12 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
+
+# isort: split
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
-import haco_bench  # noqa: E402, F401
 from haco_policy import load_policy  # noqa: E402
 
 MODES = ("expert", "expert-nominal")

@@ -16,6 +16,9 @@ import argparse
 import json
 import time
 
+import haco_bench  # noqa: F401  (pins the CPU kernels before numpy loads)
+
+# isort: split
 import numpy as np
 import torch
 

@@ -23,6 +23,9 @@ from collections.abc import Iterator
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
+
+# isort: split
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 

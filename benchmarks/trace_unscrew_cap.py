@@ -31,6 +31,9 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
+
+# isort: split
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 

@@ -22,6 +22,9 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
+
+# isort: split
 import numpy as np  # noqa: E402
 
 from haco_bench.eval.schema import load_result  # noqa: E402

@@ -13,6 +13,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering unless the user 
 # thread pool (4.8 vs 7.0 ms on 2 cores) and leaves the other core to a second worker.
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
+from haco_bench.kernels import pin_kernels  # noqa: E402  (stdlib only: before numpy loads)
+
+pin_kernels()  # the same CPU kernels on every AVX2 machine, so seeded rows travel
+
 from haco_bench.registration import register_all, registered_tasks  # noqa: E402
 
 __version__ = "0.1.0"

@@ -1,6 +1,7 @@
 """What made a result: code version, package versions, machine, date (collect and evaluate).
 
-``machine()`` and ``versions()`` are facts of the running process; ``git()`` reads the
+``cpu_model()``, ``versions()`` and ``kernels.state()`` (the CPU kernels the numeric
+libraries were held to) are facts of the running process; ``git()`` reads the
 checkout haco_bench is imported from (nulls when it is installed from a wheel).
 """
 
@@ -13,6 +14,8 @@ import platform
 import subprocess
 from pathlib import Path
 from typing import Any
+
+from haco_bench import kernels
 
 VERSIONED = ("haco-bench", "mujoco", "gymnasium", "numpy", "pyarrow", "torch")
 
@@ -77,6 +80,7 @@ def base(tool: str, command: list[str]) -> dict[str, Any]:
         "platform": platform.platform(),
         "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
+        "kernels": kernels.state(),
         "date": utc_now(),
         "command": list(command),
     }

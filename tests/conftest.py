@@ -11,6 +11,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if str(REPO) not in sys.path:  # plain `pytest` (not `python -m pytest`) from anywhere
     sys.path.insert(0, str(REPO))
 
+import haco_bench  # noqa: E402, F401  (pins the CPU kernels before a test module loads numpy)
+
 
 def subprocess_env() -> dict[str, str]:
     """Environment for a child Python that must import haco_bench from this checkout."""

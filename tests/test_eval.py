@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from haco_bench import kernels
 from haco_bench.cli import main
 from haco_bench.errors import UnknownTask
 from haco_bench.eval import (
@@ -57,8 +58,9 @@ def test_eval_seeds_rows_and_provenance(tmp_path):
     assert s["episodes"] == 3 and s["successes"] + sum(s["failures"].values()) == 3
     assert s["ci95"] == pytest.approx(list(wilson_interval(s["successes"], 3)), abs=1e-4)
     p = res["provenance"]
-    for key in ("git", "versions", "cpu", "cpu_count", "date", "command", "policy_checksum"):
+    for key in ("git", "versions", "cpu", "cpu_count", "kernels", "date", "command", "policy_checksum"):  # fmt: skip
         assert key in p
+    assert p["kernels"] == kernels.state()  # the pins this process runs under (conftest)
     assert set(p["versions"]) >= {"python", "mujoco", "gymnasium", "torch", "numpy", "haco-bench"}
     assert p["policy_checksum"].startswith("sha256:") and res["settings"]["images"] is False
     assert load_result(tmp_path / "r.json")["tasks"].keys() == res["tasks"].keys()
@@ -191,6 +193,7 @@ def test_interrupted_runs_resume_and_mismatched_ones_refuse(tmp_path):
         "tasks": ["HACo/UnscrewCap-v0"],
         "settings": {k: first["settings"][k] for k in (
             "episodes", "seed", "images", "image_size", "max_steps", "device", "video", "plots")},
+        "kernels": kernels.state()["env"],
     }  # fmt: skip
     partial = tmp_path / "r.json.partial.jsonl"
     marked = rows[0] | {"wall_s": 1234.5}
@@ -199,9 +202,11 @@ def test_interrupted_runs_resume_and_mismatched_ones_refuse(tmp_path):
     again = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"]
     assert again[0]["wall_s"] == 1234.5  # kept, not rerun
     assert _rows(res) == _rows(first) and not partial.exists()
-    partial.write_text(json.dumps(header | {"policy": "expert"}) + "\n")
-    with pytest.raises(EvalError, match="interrupted evaluation with other settings"):
-        _eval(tmp_path, policy="random", episodes=3)
+    for other in ({"policy": "expert"}, {"kernels": {"MKL_CBWR": "COMPATIBLE"}}):
+        # other settings, or rows made under other CPU kernels, never join this file
+        partial.write_text(json.dumps(header | other) + "\n")
+        with pytest.raises(EvalError, match="interrupted evaluation with other settings"):
+            _eval(tmp_path, policy="random", episodes=3)
 
 
 README_FACTORY = re.compile(r"```python\n(# my_policy\.py.*?)```", re.S)

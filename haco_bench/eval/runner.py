@@ -33,6 +33,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from haco_bench import kernels
 from haco_bench import provenance as _provenance
 from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import HacoError, one_line, require_int
@@ -285,6 +286,7 @@ def evaluate(
         "checksum": checksum,
         "tasks": [env_id_of(t) for t in names],
         "settings": settings,
+        "kernels": kernels.state()["env"],  # rows of one file come from one set of kernels
     }
     partial = _partial_path(out)
     done = _load_partial(partial, header)

@@ -13,7 +13,9 @@ Version 1. Top level::
     tasks           {env id: task}
     mean_rate       mean over tasks of the success rate
     provenance      {tool, git {sha, dirty}, versions {python, haco-bench, mujoco,
-                     gymnasium, numpy, pyarrow, torch}, platform, cpu, cpu_count, date (UTC),
+                     gymnasium, numpy, pyarrow, torch}, platform, cpu, cpu_count,
+                     kernels {pinned, native_reason, env, late, cpu_flags} (see
+                     haco_bench.kernels; absent in results made before it), date (UTC),
                      command, policy_checksum, seeds {rule, start {env id: seed}, episodes},
                      wall_s}
 

@@ -1,0 +1,78 @@
+"""Rerun a result file's first episodes and say which rows come out bit for bit the same.
+
+For each task in RESULT (a ``haco-bench evaluate`` JSON, e.g. a leaderboard row), its
+first ``--episodes`` seeds are evaluated again with the file's policy and settings
+(cameras, image size, episode cap, inference overrides), and each new row is set against
+the file's on the fields that follow the trajectory. Prints the machine and CPU kernels
+(``haco_bench.kernels``) of the file and of this run; exits 1 when a row differs. This is
+how to check that rows travel between machines: run it from the commit the file names.
+
+    python benchmarks/reproduce_rows.py leaderboards/results/haco.json --episodes 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import haco_bench  # noqa: F401  (pins the CPU kernels before numpy loads)
+
+# isort: split
+from haco_bench.eval import evaluate
+from haco_bench.eval.schema import load_result
+from haco_bench.provenance import base
+
+FIELDS = (
+    "success", "failure", "failure_step", "progress", "steps", "mean_force_n",
+    "peak_force_n", "excess_force_ns", "active_force_sum_n", "active_readings",
+)  # fmt: skip
+
+
+def machine(prov: dict) -> str:
+    k = prov.get("kernels") or {}
+    kernels = "kernels not recorded" if not k else (
+        "pinned kernels" if k.get("pinned") else f"native kernels ({k.get('native_reason')})"
+    )  # fmt: skip
+    git = (prov.get("git") or {}).get("sha") or "no git"
+    flags = " ".join(k.get("cpu_flags") or []) or "?"
+    return f"{prov.get('cpu')} [{flags}], {kernels}, git {git[:10]}"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("result", type=Path, help="a haco-bench evaluate result JSON")
+    p.add_argument("--episodes", type=int, default=4, help="first N episodes of each task")
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args()
+    old = load_result(args.result)
+    s = old["settings"]
+    print(f"file: {machine(old['provenance'])}")
+    print(f"here: {machine(base('reproduce_rows', []))}")
+    same = total = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for env_id, task in old["tasks"].items():
+            n = min(args.episodes, len(task["episodes"]))
+            new = evaluate(
+                old["policy"]["spec"], env_id, episodes=n, seed=task["seeds"][0],
+                workers=args.workers, out=Path(tmp) / "r.json", images=s["images"],
+                image_size=s["image_size"], max_steps=s["max_steps"], device=s["device"],
+                inference=s.get("inference"), progress=False,
+            )  # fmt: skip
+            for a, b in zip(task["episodes"][:n], new["tasks"][env_id]["episodes"], strict=True):
+                diff = [f for f in FIELDS if a.get(f) != b.get(f)]
+                total += 1
+                same += not diff
+                verdict = (
+                    "identical"
+                    if not diff
+                    else "differs: " + ", ".join(f"{f} {a.get(f)} -> {b.get(f)}" for f in diff[:3])
+                )
+                print(f"{env_id} seed {a['seed']}: {verdict}")
+    print(f"{same}/{total} rows bit-identical")
+    return 0 if same == total else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
