@@ -22,6 +22,7 @@ import haco_bench  # noqa: F401  (pins the CPU kernels before numpy loads)
 # isort: split
 from haco_bench.eval import evaluate
 from haco_bench.eval.schema import load_result
+from haco_bench.kernels import describe
 from haco_bench.provenance import base
 
 FIELDS = (
@@ -31,21 +32,16 @@ FIELDS = (
 
 
 def machine(prov: dict) -> str:
-    k = prov.get("kernels") or {}
-    kernels = "kernels not recorded" if not k else (
-        "pinned kernels" if k.get("pinned") else f"native kernels ({k.get('native_reason')})"
-    )  # fmt: skip
     git = (prov.get("git") or {}).get("sha") or "no git"
-    flags = " ".join(k.get("cpu_flags") or []) or "?"
-    return f"{prov.get('cpu')} [{flags}], {kernels}, git {git[:10]}"
+    return f"{prov.get('cpu')}, {describe(prov.get('kernels'))}, git {git[:10]}"
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("result", type=Path, help="a haco-bench evaluate result JSON")
     p.add_argument("--episodes", type=int, default=4, help="first N episodes of each task")
     p.add_argument("--workers", type=int, default=2)
-    args = p.parse_args()
+    args = p.parse_args(argv)
     old = load_result(args.result)
     s = old["settings"]
     print(f"file: {machine(old['provenance'])}")

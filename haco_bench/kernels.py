@@ -98,3 +98,13 @@ def state() -> dict[str, Any]:
         "late": list(_late),
         "cpu_flags": [f for f in REPORTED_FLAGS if f in flags],
     }
+
+
+def describe(recorded: dict[str, Any] | None) -> str:
+    """A result's ``provenance["kernels"]`` in words (for tables and comparisons)."""
+    if not recorded:
+        return "kernels not recorded"
+    flags = " ".join(recorded.get("cpu_flags") or []) or "no AVX2"
+    if recorded.get("pinned"):
+        return f"pinned kernels (CPU: {flags})"
+    return f"native kernels, {recorded.get('native_reason')} (CPU: {flags})"

@@ -91,3 +91,11 @@ def test_the_test_process_itself_is_pinned_before_numpy() -> None:
     assert state["late"] == []
     if state["pinned"]:
         assert all(state["env"][k] is not None for k in kernels.PINS)
+
+
+def test_describe_names_the_kernels_a_result_ran_on() -> None:
+    assert kernels.describe(None) == "kernels not recorded"  # results made before the pins
+    pinned = {"pinned": True, "native_reason": None, "cpu_flags": ["avx2", "fma", "avx512f"]}
+    assert kernels.describe(pinned) == "pinned kernels (CPU: avx2 fma avx512f)"
+    native = {"pinned": False, "native_reason": "HACO_NATIVE_KERNELS is set", "cpu_flags": []}
+    assert kernels.describe(native) == "native kernels, HACO_NATIVE_KERNELS is set (CPU: no AVX2)"

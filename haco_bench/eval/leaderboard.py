@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from haco_bench.eval.schema import load_result
+from haco_bench.kernels import describe
 
 HEADER = """# HACo-Bench leaderboard
 
@@ -137,7 +138,8 @@ def render(results_dir: str | Path) -> str:
         out.append(
             f"{n}. **{r['policy']['name']}** — [`results/{fname}`](results/{fname}); "
             f"policy `{r['policy']['spec']}` {r['policy']['checksum'][:19]}…; git {sha}{dirty}; "
-            f"{vers}; {p.get('cpu')} × {p.get('cpu_count')}; {p.get('date')}; "
+            f"{vers}; {p.get('cpu')} × {p.get('cpu_count')}, {describe(p.get('kernels'))}; "
+            f"{p.get('date')}; "
             f"{s['episodes']} episodes/task, {seeds}, {'cameras' if s.get('images') else 'no cameras'}, "
             f"{s.get('workers')} workers, {p.get('wall_s')} s; "
             f"`{' '.join(p.get('command') or [])}`\n"

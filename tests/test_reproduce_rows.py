@@ -1,0 +1,28 @@
+"""benchmarks/reproduce_rows.py: a rerun of a result's episodes, compared row by row."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+from haco_bench.eval import evaluate
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "reproduce_rows.py"
+_spec = importlib.util.spec_from_file_location("reproduce_rows", _PATH)
+reproduce = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(reproduce)
+
+
+def test_a_rerun_matches_its_file_and_a_changed_row_is_named(tmp_path, capsys):
+    path = tmp_path / "r.json"
+    evaluate("random", "UnscrewCap-v0", episodes=2, workers=1, out=path, progress=False)
+    assert reproduce.main([str(path), "--episodes", "2", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "2/2 rows bit-identical" in out and out.startswith("file: ")
+    result = json.loads(path.read_text())
+    row = result["tasks"]["HACo/UnscrewCap-v0"]["episodes"][1]
+    row["steps"] += 1
+    path.write_text(json.dumps(result))
+    assert reproduce.main([str(path), "--episodes", "2", "--workers", "1"]) == 1
+    out = capsys.readouterr().out
+    assert f"seed {row['seed']}: differs: steps {row['steps']} -> {row['steps'] - 1}" in out
+    assert "1/2 rows bit-identical" in out
