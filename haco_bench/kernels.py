@@ -22,18 +22,35 @@ are; ``state()["late"]`` names what was loaded before (result files keep ``state
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import platform
 import sys
 from pathlib import Path
 from typing import Any
 
+
+def _numpy_avx512() -> str:
+    """numpy's names for its AVX-512 targets, read from its metadata (numpy must not be
+    imported yet): 2.4 groups x86 targets by level (X86_V4, …), earlier releases name
+    each feature; a name the installed numpy does not dispatch only draws an
+    ImportWarning."""
+    try:
+        version = importlib.metadata.version("numpy")
+        newer = tuple(int(x) for x in version.split(".")[:2]) >= (2, 4)
+    except (importlib.metadata.PackageNotFoundError, ValueError):
+        newer = True
+    if newer:
+        return "X86_V4 AVX512_ICL AVX512_SPR"
+    return "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"
+
+
 PINS: dict[str, str] = {
     # numpy's OpenBLAS (the expert's IK and QP linear algebra): Haswell's AVX2 kernels,
     # not SkylakeX's AVX-512 ones
     "OPENBLAS_CORETYPE": "Haswell",
     # numpy's own loops: no AVX-512 variants
-    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+    "NPY_DISABLE_CPU_FEATURES": _numpy_avx512(),
     # torch: MKL's GEMMs on their AVX2 branch (conditional numerical reproducibility),
     # ATen's vectorised kernels, oneDNN's convolutions
     "MKL_CBWR": "AVX2,STRICT",

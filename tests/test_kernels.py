@@ -99,3 +99,24 @@ def test_describe_names_the_kernels_a_result_ran_on() -> None:
     assert kernels.describe(pinned) == "pinned kernels (CPU: avx2 fma avx512f)"
     native = {"pinned": False, "native_reason": "HACO_NATIVE_KERNELS is set", "cpu_flags": []}
     assert kernels.describe(native) == "native kernels, HACO_NATIVE_KERNELS is set (CPU: no AVX2)"
+
+
+def test_numpy_avx512_names_follow_the_installed_numpy(monkeypatch) -> None:
+    """numpy 2.4 renamed its x86 dispatch targets; the other names only draw a warning."""
+    monkeypatch.setattr(kernels.importlib.metadata, "version", lambda name: "2.4.6")
+    assert kernels._numpy_avx512().split()[0] == "X86_V4"
+    monkeypatch.setattr(kernels.importlib.metadata, "version", lambda name: "1.26.4")
+    assert "AVX512_SKX" in kernels._numpy_avx512().split()
+
+
+@pinnable
+def test_the_installed_numpy_knows_every_name_it_is_asked_to_disable() -> None:
+    env = subprocess_env()
+    env.pop("NPY_DISABLE_CPU_FEATURES", None)
+    env.pop(kernels.OPT_OUT, None)
+    code = "import haco_bench, numpy, os; print(os.environ['NPY_DISABLE_CPU_FEATURES'])"
+    out = subprocess.run(
+        [sys.executable, "-W", "error::ImportWarning", "-c", code],
+        env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-1500:]  # an unknown name is an ImportWarning
