@@ -88,11 +88,11 @@ class Plan:
     squeeze_rad: float  # scissor adduction past closed while lifting
     brace_depth_m: float  # left fingertip target below the bottle's wall-top ring
     brace_radius_m: float  # where on the ring, from the axis
-    # A variant, off unless the TOML sets it (README, "An expert that tries the lift"). 0:
-    # turn until one whole sweep began with the thread run out, then lift. > 0: from the
-    # first sweep that ends with the cap this many turns out, try the scissor lift at the
-    # end of every sweep; a cap still on its thread stays put as the pads slide up its
-    # skirt, and the hand goes back to turning
+    # A variant, off unless the TOML sets it (docs/haco-policy-history.md, "An expert that
+    # tries the lift"). 0: turn until one whole sweep began with the thread run out, then
+    # lift. > 0: from the first sweep that ends with the cap this many turns out, try the
+    # scissor lift at the end of every sweep; a cap still on its thread stays put as the
+    # pads slide up its skirt, and the hand goes back to turning
     try_lift_turns: float = 0.0
     try_rise_m: float = 0.015  # how far a try lifts before it looks whether the cap came
 
