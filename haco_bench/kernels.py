@@ -1,10 +1,10 @@
 """One set of CPU kernels on every x86-64 CPU with AVX2 and FMA, so seeded rows travel.
 
 The numeric libraries under an episode choose their kernels for the CPU they find, and
-different kernels round differently. One rounding bit changes a contact-rich rollout, so
+different kernels round differently. One rounding bit changes a contact-rich rollout:
 the same seeds, weights and command gave the UnscrewCap expert other episode lengths, and
-the bundled HACo checkpoint 16/20 instead of 12/20, on an AMD EPYC VM than on the Intel
-Xeon VM that made the leaderboard. Each variable in ``PINS`` names the kernels of one
+the bundled HACo checkpoint 16/20 against 12/20, on an AMD EPYC VM and on an Intel Xeon
+VM. Each variable in ``PINS`` names the kernels of one
 library; on the AMD VM, setting it to an older ISA changed one chunk of the bundled
 policy bitwise (``ATEN_CPU_CAPABILITY=default``, ``MKL_CBWR=COMPATIBLE``,
 ``ONEDNN_MAX_CPU_ISA=AVX``), the expert's episode (``OPENBLAS_CORETYPE=Sandybridge``) or
@@ -13,7 +13,7 @@ own library has no CPU dispatch (it is built for AVX, with no AVX-512 code), nor
 
 ``pin_kernels()`` runs at ``import haco_bench`` and sets each variable the user has not
 set, to the AVX2 level every such CPU has (llvmpipe to SSE4.1 at 128-bit vectors, the
-setting known to make its images agree across CPUs), unless ``HACO_NATIVE_KERNELS=1``,
+setting other projects use to make its images agree across CPUs), unless ``HACO_NATIVE_KERNELS=1``,
 the CPU lacks AVX2 or FMA, or the machine is not Linux on x86-64. numpy and OpenBLAS read
 their variables when numpy is imported, so the pins take in a process only if
 haco_bench is imported first: the ``haco-bench`` command and its worker processes always
@@ -123,5 +123,7 @@ def describe(recorded: dict[str, Any] | None) -> str:
         return "kernels not recorded"
     flags = " ".join(recorded.get("cpu_flags") or []) or "no AVX2"
     if recorded.get("pinned"):
-        return f"pinned kernels (CPU: {flags})"
+        env = recorded.get("env") or {}
+        own = [f"{k}={v}" for k, v in env.items() if k in PINS and v != PINS[k]]
+        return f"pinned kernels{', user-set ' + ' '.join(own) if own else ''} (CPU: {flags})"
     return f"native kernels, {recorded.get('native_reason')} (CPU: {flags})"

@@ -97,6 +97,10 @@ def test_describe_names_the_kernels_a_result_ran_on() -> None:
     assert kernels.describe(None) == "kernels not recorded"  # results made before the pins
     pinned = {"pinned": True, "native_reason": None, "cpu_flags": ["avx2", "fma", "avx512f"]}
     assert kernels.describe(pinned) == "pinned kernels (CPU: avx2 fma avx512f)"
+    own = pinned | {"env": kernels.PINS | {"OPENBLAS_CORETYPE": "SkylakeX"}}
+    assert kernels.describe(own) == (
+        "pinned kernels, user-set OPENBLAS_CORETYPE=SkylakeX (CPU: avx2 fma avx512f)"
+    )
     native = {"pinned": False, "native_reason": "HACO_NATIVE_KERNELS is set", "cpu_flags": []}
     assert kernels.describe(native) == "native kernels, HACO_NATIVE_KERNELS is set (CPU: no AVX2)"
 
