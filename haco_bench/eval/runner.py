@@ -142,7 +142,13 @@ def _ray_backend(jobs: list[EpisodeJob], workers: int) -> Iterator[dict[str, Any
         address = os.environ.get("RAY_ADDRESS")
         ray.init(address=address, num_cpus=None if address else workers,
                  include_dashboard=False, log_to_driver=False)  # fmt: skip
-    task = ray.remote(num_cpus=1)(run_episode)
+    # the pinned CPU kernels travel with the task: a cluster's workers do not inherit this
+    # process's environment, and a worker that loaded numpy first would ignore them
+    pins = {k: v for k, v in kernels.state()["env"].items() if v is not None}
+    options: dict[str, Any] = {"num_cpus": 1}
+    if pins:
+        options["runtime_env"] = {"env_vars": pins}
+    task = ray.remote(**options)(run_episode)
     yield from ordered(task.remote, ray.get, jobs, 2 * workers)
 
 
