@@ -28,9 +28,12 @@ the run. Progress is the task's own 0–1 measure at the end of the episode (Uns
 0.9 × template coverage / 0.8; SqueezeToothpaste: 0.1 once the brush is held + 0.9 ×
 paste on the bristles / 0.2 mL; OpenBook: the front cover's turn / 120° while at least two
 plates stay flat; InsertCard: card B's share over card A / 0.8). Forces are fingertip
-forces over
-contact-active pad readings (> 0.05 N);
-excess is the per-episode integral of force above the task's safe force.
+forces over contact-active pad readings (> 0.05 N); excess is the per-episode integral of
+force above the task's safe force. A row reruns bit for bit from its command and commit
+on the machine that made it; on another CPU it can only under the same kernels, which
+`haco_bench.kernels` pins on x86-64 CPUs with AVX2 (each row's provenance names the CPU
+and kernels; from the repository root, `python benchmarks/reproduce_rows.py
+leaderboards/results/<file>.json` compares a rerun with a row).
 """
 
 
