@@ -3,9 +3,10 @@
 For each task in RESULT (a ``haco-bench evaluate`` JSON, e.g. a leaderboard row), its
 first ``--episodes`` seeds are evaluated again with the file's policy and settings
 (cameras, image size, episode cap, inference overrides), and each new row is set against
-the file's on the fields that follow the trajectory. Prints the machine and CPU kernels
-(``haco_bench.kernels``) of the file and of this run; exits 1 when a row differs. This is
-how to check that rows travel between machines: run it from the commit the file names.
+the file's on every field but wall time and artifact paths. Prints the machine and CPU
+kernels (``haco_bench.kernels``) of the file and of this run; exits 1 when a row differs.
+This is how to check that rows travel between machines: run it from the commit the file
+names.
 
     python benchmarks/reproduce_rows.py leaderboards/results/haco.json --episodes 4
 """
@@ -25,10 +26,7 @@ from haco_bench.eval.schema import load_result
 from haco_bench.kernels import describe
 from haco_bench.provenance import base
 
-FIELDS = (
-    "success", "failure", "failure_step", "progress", "steps", "mean_force_n",
-    "peak_force_n", "excess_force_ns", "active_force_sum_n", "active_readings",
-)  # fmt: skip
+IGNORED = ("wall_s", "artifacts")  # timing, and paths next to each result file
 
 
 def machine(prov: dict) -> str:
@@ -57,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
                 inference=s.get("inference"), progress=False,
             )  # fmt: skip
             for a, b in zip(task["episodes"][:n], new["tasks"][env_id]["episodes"], strict=True):
-                diff = [f for f in FIELDS if a.get(f) != b.get(f)]
+                fields = [*a, *(f for f in b if f not in a)]
+                diff = [f for f in fields if f not in IGNORED and a.get(f) != b.get(f)]
                 total += 1
                 same += not diff
                 verdict = (

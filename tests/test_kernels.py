@@ -11,9 +11,10 @@ import pytest
 from haco_bench import kernels
 from tests.conftest import subprocess_env
 
+_native = kernels.why_native()  # the opt-out alone does not skip: the probes clear it
 pinnable = pytest.mark.skipif(
-    kernels.why_native() is not None and kernels.OPT_OUT not in kernels.why_native(),
-    reason=f"kernels stay native here: {kernels.why_native()}",
+    _native is not None and not _native.startswith(kernels.OPT_OUT),
+    reason=f"kernels stay native here: {_native}",
 )
 
 # A fresh process: import haco_bench first, then report what numpy, OpenBLAS and torch chose.
