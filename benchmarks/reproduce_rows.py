@@ -21,6 +21,7 @@ from pathlib import Path
 import haco_bench  # noqa: F401  (pins the CPU kernels before numpy loads)
 
 # isort: split
+from haco_bench.errors import HacoError
 from haco_bench.eval import evaluate
 from haco_bench.eval.schema import load_result
 from haco_bench.kernels import describe
@@ -34,23 +35,19 @@ def machine(prov: dict) -> str:
     return f"{prov.get('cpu')}, {describe(prov.get('kernels'))}, git {git[:10]}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("result", type=Path, help="a haco-bench evaluate result JSON")
-    p.add_argument("--episodes", type=int, default=4, help="first N episodes of each task")
-    p.add_argument("--workers", type=int, default=2)
-    args = p.parse_args(argv)
-    old = load_result(args.result)
+def compare(result: Path, episodes: int, workers: int) -> int:
+    """Print each rerun row's verdict; the exit status (0: all identical, 1: not)."""
+    old = load_result(result)
     s = old["settings"]
     print(f"file: {machine(old['provenance'])}")
     print(f"here: {machine(base('reproduce_rows', []))}")
     same = total = 0
     with tempfile.TemporaryDirectory() as tmp:
         for env_id, task in old["tasks"].items():
-            n = min(args.episodes, len(task["episodes"]))
+            n = min(episodes, len(task["episodes"]))
             new = evaluate(
                 old["policy"]["spec"], env_id, episodes=n, seed=task["seeds"][0],
-                workers=args.workers, out=Path(tmp) / "r.json", images=s["images"],
+                workers=workers, out=Path(tmp) / "r.json", images=s["images"],
                 image_size=s["image_size"], max_steps=s["max_steps"], device=s["device"],
                 inference=s.get("inference"), progress=False,
             )  # fmt: skip
@@ -67,6 +64,19 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{env_id} seed {a['seed']}: {verdict}")
     print(f"{same}/{total} rows bit-identical")
     return 0 if same == total else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("result", type=Path, help="a haco-bench evaluate result JSON")
+    p.add_argument("--episodes", type=int, default=4, help="first N episodes of each task")
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args(argv)
+    try:
+        return compare(args.result, args.episodes, args.workers)
+    except HacoError as err:  # a corrupt file, a policy that no longer loads: one line
+        print(f"reproduce_rows: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

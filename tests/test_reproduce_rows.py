@@ -26,3 +26,6 @@ def test_a_rerun_matches_its_file_and_a_changed_row_is_named(tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"seed {row['seed']}: differs: steps {row['steps']} -> {row['steps'] - 1}" in out
     assert "1/2 rows bit-identical" in out
+    path.write_text('{"schema": "x"')  # a cut file: one line, nothing run
+    assert reproduce.main([str(path)]) == 2
+    assert "not a readable JSON file" in capsys.readouterr().err
