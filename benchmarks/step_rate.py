@@ -30,7 +30,8 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from haco_bench.envs.base import HACoEnv  # noqa: E402
-from haco_bench.expert import cap_press_turn, cap_scissor_lift, hold_action  # noqa: E402
+from haco_bench.expert import hold_action, scripted_plan  # noqa: E402
+from haco_bench.expert.plans.unscrew_cap import cap_press_turn, cap_scissor_lift  # noqa: E402
 from haco_bench.tasks.base import TASKS  # noqa: E402
 
 STATE = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -41,7 +42,7 @@ def scripted_actions(env: HACoEnv) -> Iterator[np.ndarray]:
     UnscrewCap: the right fingertips press and turn the cap in regrasp cycles, then a
     scissor grasp lifts it. Other tasks: their force-blind plan, then holding still."""
     if env.task.name != "unscrew_cap":
-        yield from env.task.plan(env)
+        yield from scripted_plan(env.task.name)(env)
         while True:
             yield hold_action(env)
     yield from cap_press_turn(env)

@@ -3,8 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
+
+from haco_bench.registration import resolve_task
+
+# The trainer lives in the policy package: reached through a string entry point, so that
+# nothing in haco_bench imports haco_policy.
+TRAIN_ENTRY_POINT = "haco_policy.train:main"
 
 
 def _list_envs(args: argparse.Namespace) -> int:
@@ -15,20 +22,8 @@ def _list_envs(args: argparse.Namespace) -> int:
     return 0
 
 
-def _resolve_task(task: str) -> str:
-    """Accept 'HACo/UnscrewCap-v0', 'UnscrewCap-v0' or 'unscrew_cap'; return the task name."""
-    from haco_bench.errors import UnknownTask
-    from haco_bench.registration import registered_tasks
-
-    tasks = registered_tasks()
-    for env_id, info in tasks.items():
-        if task in (env_id, env_id.removeprefix("HACo/"), info["task"]):
-            return info["task"]
-    raise UnknownTask(f"unknown task {task!r}; registered: {sorted(tasks)}")
-
-
 def _view(args: argparse.Namespace) -> int:
-    name = _resolve_task(args.task)  # an unknown task is a one-line error, not a traceback
+    name = resolve_task(args.task)  # an unknown task is a one-line error, not a traceback
     from haco_bench.dm_env_adapter import launch_viewer
 
     launch_viewer(name)
@@ -43,7 +38,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 def _collect(args: argparse.Namespace) -> int:
     from haco_bench.collect import collect
-    from haco_bench.expert.takeover import TakeoverRule
+    from haco_bench.collect.takeover import TakeoverRule
 
     command = ["haco-bench", "collect", "--task", args.task, "--episodes", str(args.episodes)]
     command += ["--out", args.out, "--workers", str(args.workers), "--mode", args.mode]
@@ -176,9 +171,8 @@ def _leaderboard(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["train"]:  # its own parser (haco_policy.train): options pass through
-        from haco_policy.train import main as train_main
-
-        return train_main(argv[1:])
+        module, _, name = TRAIN_ENTRY_POINT.partition(":")
+        return getattr(importlib.import_module(module), name)(argv[1:])
     parser = argparse.ArgumentParser(prog="haco-bench", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("list-envs", help="print the registered tasks and their instructions")
@@ -217,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--takeover", default=None, metavar="POLICY",
                    help="DAgger-style: POLICY (a checkpoint directory) drives each attempt until "
                         "a seeded takeover step, then the expert continues and only its steps "
-                        "are recorded (haco_bench.expert.takeover)")  # fmt: skip
+                        "are recorded (haco_bench.collect.takeover)")  # fmt: skip
     p.add_argument("--takeover-at", choices=["press-end", "press-start"], default="press-end",
                    help="after the release, take over at the end of the policy's first press "
                         "and lift, or 10 steps into it and finish that sweep, then lift")  # fmt: skip

@@ -38,43 +38,20 @@ import numpy as np
 from dm_env import specs
 from gymnasium import spaces
 
-from haco_bench.control.actions import ACTION_DIM, SLICES
 from haco_bench.envs.base import HACoEnv
 from haco_bench.sim import constants as C
+from haco_bench.spaces import ACTION_DIM, ACTION_SLICES, STATE_DIM, STATE_SLICES
 
 if TYPE_CHECKING:
     from dm_control.mujoco import Physics
 
 __all__ = [
-    "STATE_SLICES",
     "DmEnvAdapter",
     "HoldStartPosePolicy",
     "box_to_spec",
     "hold_pose_action",
     "launch_viewer",
 ]
-
-_N_ARM, _N_HAND = len(C.ARM_JOINTS), len(C.HAND_JOINTS)  # 6, 22
-_NQ = len(C.SIDES) * (_N_ARM + _N_HAND)  # 56
-
-
-def _state_slices() -> dict[str, slice]:
-    """Layout of ``obs["state"]`` (130,): q 56, qdot 56, EE poses 18 (see HACoEnv._observation)."""
-    out, start = {}, 0
-    for part in ("q", "qdot"):
-        for side in C.SIDES:
-            for name, n in (("arm", _N_ARM), ("hand", _N_HAND)):
-                out[f"{side}_{name}_{part}"] = slice(start, start + n)
-                start += n
-    for side in C.SIDES:
-        out[f"{side}_ee_pos"] = slice(start, start + 3)
-        out[f"{side}_ee_rot6d"] = slice(start + 3, start + 9)
-        start += 9
-    return out
-
-
-STATE_SLICES: dict[str, slice] = _state_slices()
-STATE_DIM = 2 * _NQ + 9 * len(C.SIDES)  # 130
 
 
 def box_to_spec(box: spaces.Box, name: str) -> specs.Array:
@@ -99,9 +76,9 @@ def hold_pose_action(
         raise ValueError(f"state has shape {state.shape}, expected ({STATE_DIM},)")
     action = np.empty(ACTION_DIM, dtype=np.float32)
     for side in C.SIDES:
-        action[SLICES[f"{side}_ee_pos"]] = state[STATE_SLICES[f"{side}_ee_pos"]]
-        action[SLICES[f"{side}_ee_rot6d"]] = state[STATE_SLICES[f"{side}_ee_rot6d"]]
-        action[SLICES[f"{side}_hand_q"]] = state[STATE_SLICES[f"{side}_hand_q"]]
+        action[ACTION_SLICES[f"{side}_ee_pos"]] = state[STATE_SLICES[f"{side}_ee_pos"]]
+        action[ACTION_SLICES[f"{side}_ee_rot6d"]] = state[STATE_SLICES[f"{side}_ee_rot6d"]]
+        action[ACTION_SLICES[f"{side}_hand_q"]] = state[STATE_SLICES[f"{side}_hand_q"]]
     if action_spec is not None:  # settled finger joints sit ~1e-6 rad past their limits
         action = np.clip(action, action_spec.minimum, action_spec.maximum).astype(action_spec.dtype)
     return action

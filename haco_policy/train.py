@@ -35,10 +35,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from haco_bench import spaces
 from haco_bench.data import Dataset, DatasetUnion, feature_key, load_dataset
 from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import HacoError, one_line
-from haco_bench.sim import constants as C
 from haco_policy.haco import checkpoint
 from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.model import HacoModel
@@ -320,7 +320,7 @@ def resolve_config(
         return config
     feats = ds.features
     base = HacoConfig(
-        cameras=tuple(c for c in C.CAMERAS if feature_key(f"images/{c}") in feats),
+        cameras=tuple(c for c in spaces.CAMERAS if feature_key(f"images/{c}") in feats),
         history=int(feats[feature_key("tactile/wrench")]["shape"][1]),
         deform_size=int(feats[feature_key("tactile/deform")]["shape"][-1]),
         instructions=tuple(ds.tasks),

@@ -1,4 +1,5 @@
-"""Shared test helpers: the repository on sys.path, headless GL, subprocess environment."""
+"""Shared test helpers: the repository on sys.path, headless GL, subprocess environment,
+and the `task_env` / `env` fixtures."""
 
 from __future__ import annotations
 
@@ -12,6 +13,34 @@ if str(REPO) not in sys.path:  # plain `pytest` (not `python -m pytest`) from an
     sys.path.insert(0, str(REPO))
 
 import haco_bench  # noqa: E402, F401  (pins the CPU kernels before a test module loads numpy)
+
+# isort: split
+import pytest  # noqa: E402
+
+from haco_bench.envs.base import HACoEnv  # noqa: E402
+
+
+@pytest.fixture
+def task_env():
+    """``task_env(name, seed=0, **kwargs)``: a HACoEnv of task ``name`` without cameras,
+    reset with ``seed``; every env made is closed after the test."""
+    made: list[HACoEnv] = []
+
+    def make(name: str, seed: int = 0, **kwargs) -> HACoEnv:
+        env = HACoEnv(task=name, **({"cameras": ()} | kwargs))
+        env.reset(seed=seed)
+        made.append(env)
+        return env
+
+    yield make
+    for env in made:
+        env.close()
+
+
+@pytest.fixture
+def env(request, task_env) -> HACoEnv:
+    """The reset env (seed 0, no cameras) of the test module's ``TASK``."""
+    return task_env(request.module.TASK)
 
 
 def subprocess_env() -> dict[str, str]:

@@ -1,4 +1,4 @@
-"""Policy factories for the evaluation tests (`module:factory` specs: fake_policies:NAME)."""
+"""Policy factories for the evaluation tests (`module:factory` specs: tests.fake_policies:NAME)."""
 
 from __future__ import annotations
 

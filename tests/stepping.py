@@ -21,7 +21,7 @@ def rollout(env, policy_name: str, seed: int, steps: int | None = None):
     """Reset `env` with `seed` and step it with policy `policy_name` (e.g. "expert") for
     up to `steps` (default: the task's episode length) until it terminates; returns the
     last info."""
-    from haco_policy.api import load_policy
+    from haco_bench.policies import load_policy
 
     obs, _ = env.reset(seed=seed)
     policy = load_policy(policy_name, env=env)

@@ -16,13 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, subprocess_env
 
 import haco_bench
 from haco_bench.cli import main
-from haco_bench.collect import LOCK_PATH, STATE_PATH, CollectError, collect
+from haco_bench.collect import LOCK_PATH, STATE_PATH, CollectError, collect, record_episode
 from haco_bench.data import load_dataset
-from haco_bench.expert.recorder import record_episode
+from tests.conftest import REPO, subprocess_env
 
 SHORT = {"max_steps": 30, "image_size": 32, "progress": False}
 
@@ -291,8 +290,9 @@ def test_bad_input_is_a_one_line_error(base, tmp_path, capsys):
 
 
 def test_action_noise_is_stationary_seeded_and_spares_the_orientations():
-    from haco_bench.control.actions import SLICES, action_bounds
-    from haco_bench.expert.recorder import ActionNoise
+    from haco_bench.collect import ActionNoise
+    from haco_bench.control.actions import action_bounds
+    from haco_bench.spaces import ACTION_SLICES
 
     a = np.mean(action_bounds(), axis=0)  # mid-box: no clipping
     first = lambda seed: ActionNoise(0.002, 0.03, seed)(a)  # noqa: E731
@@ -301,10 +301,10 @@ def test_action_noise_is_stationary_seeded_and_spares_the_orientations():
     noise = ActionNoise(0.002, 0.03, seed=0)
     n = np.stack([noise(a) - a for _ in range(4000)])
     for side in ("left", "right"):
-        assert np.all(n[:, SLICES[f"{side}_ee_rot6d"]] == 0)
-        np.testing.assert_allclose(n[:, SLICES[f"{side}_ee_pos"]].std(), 0.002, rtol=0.15)
+        assert np.all(n[:, ACTION_SLICES[f"{side}_ee_rot6d"]] == 0)
+        np.testing.assert_allclose(n[:, ACTION_SLICES[f"{side}_ee_pos"]].std(), 0.002, rtol=0.15)
     lag1 = np.corrcoef(
-        n[:-1, SLICES["right_ee_pos"]].ravel(), n[1:, SLICES["right_ee_pos"]].ravel()
+        n[:-1, ACTION_SLICES["right_ee_pos"]].ravel(), n[1:, ACTION_SLICES["right_ee_pos"]].ravel()
     )
     assert 0.85 < lag1[0, 1] < 0.95  # AR(1), rho = 0.9
     with pytest.raises(ValueError, match="hand_rad must be a finite number >= 0"):

@@ -11,7 +11,7 @@ import pytest
 from haco_bench.control import rot6d_to_mat
 from haco_bench.envs.base import HACoEnv
 from haco_bench.errors import InvalidTaskSpec
-from haco_bench.expert import cap_press_turn, hold_action
+from haco_bench.expert import hold_action
 from haco_bench.expert.compliance import (
     ArmAdmittance,
     ComplianceLayer,
@@ -24,6 +24,7 @@ from haco_bench.expert.compliance import (
     solve_fingertip_qp,
     unloading_targets,
 )
+from haco_bench.expert.plans.unscrew_cap import cap_press_turn
 from haco_bench.sim import constants as C
 
 M, K = 2.0, 800.0

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from haco_bench.control import ArmIK, action_bounds, mat_to_rot6d, rot6d_to_mat
-from haco_bench.control.actions import ACTION_DIM, SLICES
 from haco_bench.envs.base import HACoEnv
 from haco_bench.sim import constants as C
+from haco_bench.spaces import ACTION_DIM, ACTION_SLICES
 
 DT = 0.05
 
@@ -194,8 +194,14 @@ def _hold_action(obs: dict) -> np.ndarray:
     """In-range action that holds the current EE poses and opens both hands."""
     state = obs["state"]
     a = np.zeros(ACTION_DIM, dtype=np.float32)
-    a[SLICES["left_ee_pos"]], a[SLICES["left_ee_rot6d"]] = state[112:115], state[115:121]
-    a[SLICES["right_ee_pos"]], a[SLICES["right_ee_rot6d"]] = state[121:124], state[124:130]
+    a[ACTION_SLICES["left_ee_pos"]], a[ACTION_SLICES["left_ee_rot6d"]] = (
+        state[112:115],
+        state[115:121],
+    )
+    a[ACTION_SLICES["right_ee_pos"]], a[ACTION_SLICES["right_ee_rot6d"]] = (
+        state[121:124],
+        state[124:130],
+    )
     low, high = action_bounds()
     assert np.all(a >= low) and np.all(a <= high)
     return a
@@ -264,7 +270,7 @@ def test_out_of_range_entries_clipped_and_counted(k: int) -> None:
     obs, _ = env_a.reset(seed=5)
     env_b.reset(seed=5)
     a = _hold_action(obs)
-    a[SLICES["left_hand_q"]] = rng.uniform(low[18:40], high[18:40])
+    a[ACTION_SLICES["left_hand_q"]] = rng.uniform(low[18:40], high[18:40])
     bad = rng.choice(ACTION_DIM, size=k, replace=False)
     up = rng.random(k) < 0.5
     a[bad] = np.where(up, high[bad] + rng.uniform(1e-3, 10, k), low[bad] - rng.uniform(1e-3, 10, k))

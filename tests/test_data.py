@@ -12,7 +12,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-from conftest import REPO
 
 import haco_bench.data as hd
 from haco_bench.data import (
@@ -26,6 +25,7 @@ from haco_bench.data import writer as writer_mod
 from haco_bench.envs.base import HACoEnv
 from haco_bench.errors import HacoError
 from haco_bench.expert import hold_action
+from tests.conftest import REPO
 
 FPS = 20
 TASK = "unscrew the cap"

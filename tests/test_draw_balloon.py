@@ -13,13 +13,7 @@ from haco_bench.expert import hold_action
 from haco_bench.tasks.draw_balloon import coverage, plane_to_sphere, template_strokes
 from tests.stepping import run
 
-
-@pytest.fixture
-def env():
-    e = HACoEnv(task="draw_balloon", cameras=())
-    e.reset(seed=0)
-    yield e
-    e.close()
+TASK = "draw_balloon"  # the `env` fixture (tests/conftest.py) makes this task's env
 
 
 def gripping(env) -> np.ndarray:
@@ -63,8 +57,13 @@ def test_coverage_on_known_shapes(env):
 def test_barrel_touch_constants_match_the_geometry(env):
     """BARREL_TOUCH is where each digit first touches the marker's barrel placed at
     BARREL_AXIS (the marker is the barrel grip's barrel)."""
-    from haco_bench.expert.motions import wrap_hand_q
-    from haco_bench.sim.grasp import BARREL_AXIS, BARREL_RADIUS, BARREL_TOUCH, touch_closures
+    from haco_bench.sim.poses import (
+        BARREL_AXIS,
+        BARREL_RADIUS,
+        BARREL_TOUCH,
+        touch_closures,
+        wrap_hand_q,
+    )
     from haco_bench.tasks.draw_balloon import PEN_IN_PALM
 
     t, m, d = env.task, env.model, env.data
@@ -178,7 +177,7 @@ def test_balloon_pushed_off_its_stand_drops(env):
 
 
 def test_fingers_pressed_deep_into_the_skin_pop_it(env):
-    from haco_bench.expert.drawing import balloon_brace
+    from haco_bench.expert.plans.draw_balloon import balloon_brace
 
     info = {}
     for action in balloon_brace(env, depth_m=0.1):  # the fingertips 10 cm down
@@ -192,7 +191,7 @@ def test_fingers_pressed_deep_into_the_skin_pop_it(env):
 
 # ------------------------------------------------------------------------- episode
 def test_expert_draws_the_smiley_and_nominal_pops_it():
-    from haco_policy.api import load_policy
+    from haco_bench.policies import load_policy
 
     results = {}
     for name in ("expert", "expert-nominal"):

@@ -14,15 +14,15 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from conftest import REPO, subprocess_env
 from gymnasium.utils.env_checker import check_env
 
 import haco_bench
 from haco_bench.control import mat_to_rot6d
-from haco_bench.control.actions import SLICES
 from haco_bench.envs.base import HACoEnv
 from haco_bench.sim import constants as C
+from haco_bench.spaces import ACTION_SLICES
 from haco_bench.tasks.base import compiled_model, task_class
+from tests.conftest import REPO, subprocess_env
 
 TASKS = haco_bench.registered_tasks()
 ENV_IDS = sorted(TASKS)
@@ -227,8 +227,8 @@ def _actions(env: gym.Env, n: int, seed: int) -> list[np.ndarray]:
     for _ in range(n):
         a = rng.uniform(low, high).astype(np.float32)
         for (pos, rot), side in zip(start, C.SIDES, strict=False):
-            a[SLICES[f"{side}_ee_pos"]] = pos + rng.uniform(-0.01, 0.01, 3)
-            a[SLICES[f"{side}_ee_rot6d"]] = mat_to_rot6d(rot) + rng.uniform(-0.05, 0.05, 6)
+            a[ACTION_SLICES[f"{side}_ee_pos"]] = pos + rng.uniform(-0.01, 0.01, 3)
+            a[ACTION_SLICES[f"{side}_ee_rot6d"]] = mat_to_rot6d(rot) + rng.uniform(-0.05, 0.05, 6)
         out.append(np.clip(a, low, high))
     return out
 
@@ -347,8 +347,11 @@ def _press_steps(env: gym.Env, n: int = 30):
     start = u.task.initial_ee()
     a = np.zeros(62, np.float32)
     for (pos, rot), side in zip(start, C.SIDES, strict=False):
-        a[SLICES[f"{side}_ee_pos"]], a[SLICES[f"{side}_ee_rot6d"]] = pos, mat_to_rot6d(rot)
-    a[SLICES["left_hand_q"]] = env.action_space.high[SLICES["left_hand_q"]]
+        a[ACTION_SLICES[f"{side}_ee_pos"]], a[ACTION_SLICES[f"{side}_ee_rot6d"]] = (
+            pos,
+            mat_to_rot6d(rot),
+        )
+    a[ACTION_SLICES["left_hand_q"]] = env.action_space.high[ACTION_SLICES["left_hand_q"]]
     cap = u.task.privileged_state(m, d)["cap_pos"]
     pad = d.site_xpos[m.site("right_middle_pad_site").id] - d.site_xpos[m.site("right_ee").id]
     target = start[1][0].copy()
@@ -359,7 +362,7 @@ def _press_steps(env: gym.Env, n: int = 30):
         if touched is None and np.any(u.haptics.fingertip_force()[5:] > 0.05):
             touched = target[2] - 0.002
         target[2] = touched if touched is not None else cap[2] - pad[2] + 0.03 - 0.003 * k
-        a[SLICES["right_ee_pos"]] = target
+        a[ACTION_SLICES["right_ee_pos"]] = target
         obs, *_ = env.step(a)
         yield obs
 

@@ -27,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 STEPS = 12  # short episodes: every test here is about the machinery, not the task
 
 
-def _eval(tmp_path, policy="fake_policies:hold", **kw):
+def _eval(tmp_path, policy="tests.fake_policies:hold", **kw):
     kw = {"episodes": 2, "max_steps": STEPS, "progress": False, "workers": 1} | kw
     return evaluate(policy, "UnscrewCap-v0", out=tmp_path / "r.json", **kw)
 
@@ -79,9 +79,9 @@ def test_results_are_the_same_whatever_the_number_of_workers(tmp_path):
 @pytest.mark.parametrize(
     ("factory", "error"),
     [
-        ("fake_policies:nan_at_3", "non-finite values (NaN/inf) at indices [5]"),
-        ("fake_policies:wrong_shape", "shape (40,), expected (62,)"),
-        ("fake_policies:raises_in_act", "RuntimeError: policy exploded"),
+        ("tests.fake_policies:nan_at_3", "non-finite values (NaN/inf) at indices [5]"),
+        ("tests.fake_policies:wrong_shape", "shape (40,), expected (62,)"),
+        ("tests.fake_policies:raises_in_act", "RuntimeError: policy exploded"),
     ],
 )
 def test_policy_faults_end_the_episode_as_policy_error(tmp_path, factory, error):
@@ -93,7 +93,7 @@ def test_policy_faults_end_the_episode_as_policy_error(tmp_path, factory, error)
 
 
 def test_a_good_factory_gets_only_the_spaces_it_asks_for(tmp_path):
-    res = _eval(tmp_path, policy="fake_policies:needs_spaces", episodes=1)
+    res = _eval(tmp_path, policy="tests.fake_policies:needs_spaces", episodes=1)
     row = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"][0]
     assert row["failure"] == "timeout" and row["steps"] == STEPS and row["error"] is None
 
@@ -110,7 +110,7 @@ def _checkpoint(root: Path, config: str | None, weights: bool = True) -> str:
 @pytest.mark.parametrize(
     ("spec", "message"),
     [
-        ("fake_policies:raises_at_load", "RuntimeError: weights not found"),
+        ("tests.fake_policies:raises_at_load", "RuntimeError: weights not found"),
         ("no_such_module:make", "cannot import policy factory"),
         ("./no/such/checkpoint", "no checkpoint directory"),
         ("CKPT_NO_CONFIG", "lacks config.json"),
@@ -168,7 +168,7 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
 def test_video_and_plots_are_written_and_decodable(tmp_path):
     import imageio.v3 as iio
 
-    res = _eval(tmp_path, policy="fake_policies:nan_at_3", video=1, plots=True, max_steps=8)
+    res = _eval(tmp_path, policy="tests.fake_policies:nan_at_3", video=1, plots=True, max_steps=8)
     rows = res["tasks"]["HACo/UnscrewCap-v0"]["episodes"]
     assert set(rows[0]["artifacts"]) == {"video", "plot"} and set(rows[1]["artifacts"]) == {"plot"}
     video = tmp_path / rows[0]["artifacts"]["video"]
@@ -214,7 +214,7 @@ README_FACTORY = re.compile(r"```python\n(# my_policy\.py.*?)```", re.S)
 
 def test_the_readme_lerobot_wrapper_runs_on_a_fake_policy(tmp_path, monkeypatch):
     """The README's LeRobot example, verbatim, with a fake `lerobot` package."""
-    import fake_policies
+    from tests import fake_policies
 
     code = README_FACTORY.search((REPO / "README.md").read_text()).group(1)
     (tmp_path / "my_policy.py").write_text(code)

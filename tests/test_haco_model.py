@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from haco_bench.data import state_names
 from haco_bench.sim import constants as C
+from haco_bench.spaces import ACTION_DIM, HAND_ACTION, HAND_Q_STATE, state_names
 from haco_policy.haco import ABLATIONS, HacoConfig, HacoModel, flow, rtc
-from haco_policy.haco.config import ACTION_DIM
 from haco_policy.haco.encoders import digit_chains
-from haco_policy.haco.inputs import HAND_ACTION, HAND_Q, compliant_intent
+from haco_policy.haco.inputs import compliant_intent
 from haco_policy.haco.layers import timestep_embedding
 
 torch.set_num_threads(1)
@@ -250,7 +249,7 @@ def test_flow_sampler_learns_two_gaussians():
 # --------------------------------------------------------------------------- index tables
 def test_hand_indices_and_digit_chains():
     names = state_names()
-    assert [names[i] for i in HAND_Q] == [f"{j}_q" for j in C.HAND_JOINT_NAMES]
+    assert [names[i] for i in HAND_Q_STATE] == [f"{j}_q" for j in C.HAND_JOINT_NAMES]
     action = np.arange(62, dtype=np.float32)
     state = np.zeros(130, np.float32)
     assert np.array_equal(compliant_intent(action, state), action[HAND_ACTION])

@@ -350,13 +350,13 @@ def test_ee_position_indices_of_the_state():
     action's ARM_POS targets are given in."""
     import gymnasium as gym
 
-    from haco_policy.haco.inputs import ARM_POS, EE_POS_STATE
+    from haco_bench.spaces import ARM_POS, EE_POS_STATE
 
     env = gym.make("HACo/UnscrewCap-v0", cameras=())
     obs, _ = env.reset(seed=0)
     base = env.unwrapped
     np.testing.assert_allclose(
-        obs["state"][EE_POS_STATE], base.data.site_xpos[base._ee_sites].reshape(-1), atol=1e-6
+        obs["state"][EE_POS_STATE], np.r_[base.ee_pos("left"), base.ee_pos("right")], atol=1e-6
     )
     from haco_bench.expert.motions import hold_action
 
@@ -369,8 +369,9 @@ def test_relative_arm_targets_and_policy(dataset, tmp_path):
     start (z-scored with the offsets' own stats), every other channel is as in the absolute
     representation; the trained policy adds the observed positions back, fits the recorded
     actions and reproduces a committed prefix exactly."""
+    from haco_bench.spaces import ARM_POS, EE_POS_STATE
     from haco_policy.haco.config import HacoConfig
-    from haco_policy.haco.inputs import ARM_POS, EE_POS_STATE, observation_inputs
+    from haco_policy.haco.inputs import observation_inputs
     from haco_policy.haco.normalize import Normalizer
     from haco_policy.train import resolve_config
 
@@ -525,6 +526,7 @@ def test_contact_memory_compares_a_press_with_the_earlier_ones():
     grazes shorter than MIN_STEPS forgotten; the current segment's running mean height
     against the highest earlier segment and the one just before (SCALE_M units), and the
     pads' mean forces over the current and the previous segment (FORCE_N units)."""
+    from haco_bench.spaces import EE_POS_STATE
     from haco_policy.haco.contact import (
         CONTACT_N,
         FORCE_N,
@@ -533,7 +535,6 @@ def test_contact_memory_compares_a_press_with_the_earlier_ones():
         ContactMemory,
         contact_features,
     )
-    from haco_policy.haco.inputs import EE_POS_STATE
 
     def obs(z_right, force_right, z_left=0.9):
         state = np.zeros(130, np.float32)

@@ -8,18 +8,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from haco_bench.envs.base import HACoEnv
 from haco_bench.expert.motions import hold_start_grips
 from haco_bench.sim import constants as C
 from tests.stepping import rollout, run
 
-
-@pytest.fixture
-def env():
-    e = HACoEnv(task="insert_card", cameras=())
-    e.reset(seed=0)
-    yield e
-    e.close()
+TASK = "insert_card"  # the `env` fixture (tests/conftest.py) makes this task's env
 
 
 def test_holding_still_is_neither_success_nor_failure(env):
@@ -46,7 +39,7 @@ def test_expert_inserts_the_card_and_the_left_hand_holds_both(env):
 
 
 def test_grip_opened_in_the_air_drops_the_card(env):
-    from haco_bench.expert.inserting import grip_q
+    from haco_bench.sim.poses import grip_q
 
     a = hold_start_grips(env)
     a[40:62] = grip_q(0.35)
@@ -79,7 +72,7 @@ def test_reset_randomises_the_cards(env):
 
 
 def _pad_gap(m, d, adr, spread) -> float:
-    from haco_bench.expert.inserting import grip_q
+    from haco_bench.sim.poses import grip_q
 
     d.qpos[adr] = grip_q(spread)
     mujoco.mj_kinematics(m, d)
@@ -90,7 +83,7 @@ def _pad_gap(m, d, adr, spread) -> float:
 def test_grip_touch_is_where_the_pads_meet_a_card(env):
     """GRIP_TOUCH: the scissor spread at which the right index and middle pads are one
     card (its contact thickness) apart, recomputed by bisection."""
-    from haco_bench.expert.inserting import GRIP_TOUCH
+    from haco_bench.sim.poses import GRIP_TOUCH
 
     m, d = env.model, env.data
     adr = np.array([m.joint(f"right_{j}").qposadr[0] for j in C.HAND_JOINTS])
@@ -103,9 +96,10 @@ def test_grip_touch_is_where_the_pads_meet_a_card(env):
 
 
 def test_mcp_levels_put_the_left_pads_on_one_plane(env):
-    """MCP_LEVEL: with the left hand in LEFT_ROT (its start pose), each finger's pad at
+    """MCP_LEVEL: with the left hand in CARD_LEFT_ROT (its start pose), each finger's pad at
     MCP_PRESS + its level is as low as the index pad (recomputed by bisection)."""
-    from haco_bench.expert.inserting import MCP_LEVEL, MCP_PRESS, pad_low_point
+    from haco_bench.expert.plans.insert_card import pad_low_point
+    from haco_bench.sim.poses import MCP_LEVEL, MCP_PRESS
 
     m, d = env.model, env.data
     adr = np.array([m.joint(f"left_{j}").qposadr[0] for j in C.HAND_JOINTS])

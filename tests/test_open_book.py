@@ -4,19 +4,11 @@ the scripted expert (and the force-blind one crumpling the pages), reset randomi
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from haco_bench.envs.base import HACoEnv
 from haco_bench.expert.motions import hold_start_grips
 from tests.stepping import rollout, run
 
-
-@pytest.fixture
-def env():
-    e = HACoEnv(task="open_book", cameras=())
-    e.reset(seed=0)
-    yield e
-    e.close()
+TASK = "open_book"  # the `env` fixture (tests/conftest.py) makes this task's env
 
 
 def test_holding_still_is_neither_success_nor_failure(env):
@@ -28,7 +20,7 @@ def test_holding_still_is_neither_success_nor_failure(env):
 
 def test_thumb_pressed_into_the_fore_edge_crumples_the_pages(env):
     """The thumb driven 1 cm into the fore-edge (the plan's approach, deeper)."""
-    from haco_bench.expert.paging import thumb_turn
+    from haco_bench.expert.plans.open_book import thumb_turn
 
     info = {}
     for action in thumb_turn(env, height_m=0.009, depth_m=0.01, turn_deg=5.0):

@@ -1,15 +1,9 @@
-"""benchmarks/reproduce_rows.py: a rerun of a result's episodes, compared row by row."""
+"""haco_bench.eval.reproduce (benchmarks/reproduce_rows.py): a rerun of a result's
+episodes, compared row by row."""
 
-import importlib.util
 import json
-from pathlib import Path
 
-from haco_bench.eval import evaluate
-
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "reproduce_rows.py"
-_spec = importlib.util.spec_from_file_location("reproduce_rows", _PATH)
-reproduce = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(reproduce)
+from haco_bench.eval import evaluate, reproduce
 
 
 def test_a_rerun_matches_its_file_and_a_changed_row_is_named(tmp_path, capsys):

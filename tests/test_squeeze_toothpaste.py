@@ -5,20 +5,12 @@ randomisation, and the same seed giving the same paste, bitwise."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from haco_bench.envs.base import HACoEnv
 from haco_bench.expert import hold_action
 from haco_bench.tasks.squeeze_toothpaste import particle_volume
 from tests.stepping import rollout, run
 
-
-@pytest.fixture
-def env():
-    e = HACoEnv(task="squeeze_toothpaste", cameras=())
-    e.reset(seed=0)
-    yield e
-    e.close()
+TASK = "squeeze_toothpaste"  # the `env` fixture (tests/conftest.py) makes this task's env
 
 
 def holding(env) -> np.ndarray:
@@ -45,7 +37,7 @@ def plan_until_brush_under_nozzle(env):
 
 # ------------------------------------------------------------------------ failures
 def test_fingertips_pressed_hard_burst_the_tube(env):
-    from haco_bench.expert.squeezing import TUBE_PRESS_POINT  # noqa: F401 (the press pose)
+    from haco_bench.sim.poses import TUBE_PRESS_POINT  # noqa: F401 (the press pose)
 
     a = plan_until_brush_under_nozzle(env)
     a = a.copy()

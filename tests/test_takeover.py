@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from haco_bench.expert.takeover import TakeoverRule, record_takeover
+from haco_bench.collect import TakeoverRule, record_takeover
 
 
 def test_rule_is_seeded_and_checked():

@@ -10,16 +10,11 @@ import numpy as np
 import pytest
 
 from haco_bench.envs.base import HACoEnv
-from haco_bench.expert import bottle_wrap, cap_press_turn, cap_scissor_lift, hold_action
+from haco_bench.expert import hold_action
+from haco_bench.expert.plans.unscrew_cap import bottle_wrap, cap_press_turn, cap_scissor_lift
 from tests.stepping import run
 
-
-@pytest.fixture
-def env():
-    e = HACoEnv(task="unscrew_cap", cameras=())
-    e.reset(seed=0)
-    yield e
-    e.close()
+TASK = "unscrew_cap"  # the `env` fixture (tests/conftest.py) makes this task's env
 
 
 def pull_cap(env, force_n=0.0, torque_nm=0.0):
@@ -132,12 +127,12 @@ def test_press_turn_ends_with_a_free_sweep_that_shows_the_release():
     neck, so the pressing hand sits lower than in the threaded sweeps."""
     env = HACoEnv(task="unscrew_cap", cameras=())
     env.reset(seed=1)
-    t, d, ee = env.task, env.data, env._ee_sites[1]
+    t, d = env.task, env.data
     z, threaded, pressed = [], [], []
     for action in cap_press_turn(env):
         _, _, terminated, _, info = env.step(action)
         assert not terminated, info["failure"]
-        z.append(d.site_xpos[ee, 2])
+        z.append(env.ee_pos("right")[2])
         threaded.append(t.threaded(d))
         pressed.append(info["fingertip_force"][6:8].sum() > 1.0)  # right index + middle
     z, threaded, pressed = np.array(z), np.array(threaded), np.array(pressed)
@@ -270,7 +265,7 @@ def test_try_lift_plan_tries_on_the_thread_then_lifts_the_loose_cap():
     and the hand goes back to turning; the try after the release lifts the cap off."""
     import dataclasses
 
-    from haco_bench.expert.recorder import make_env
+    from haco_bench.registration import make_env
     from haco_policy import load_policy
 
     env = make_env("unscrew_cap", cameras=())
@@ -320,6 +315,6 @@ def test_plan_keys_with_defaults_may_be_left_out_and_others_may_not(tmp_path):
 def test_scissor_grasp_steps_counts_the_lift_before_its_rise(env):
     """The try-lift plan reads the cap's height when the fingers have closed, at step
     SCISSOR_GRASP_STEPS of cap_scissor_lift: with no rise and no hold that is all of it."""
-    from haco_bench.expert.motions import SCISSOR_GRASP_STEPS
+    from haco_bench.expert.plans.unscrew_cap import SCISSOR_GRASP_STEPS
 
     assert len(list(cap_scissor_lift(env, lift_m=0.0, hold_steps=0))) == SCISSOR_GRASP_STEPS

@@ -1,4 +1,4 @@
-"""benchmarks/unscrew_cap_seeds.py: a seed's drawn scene, radius bins, outcomes read back."""
+"""tools/unscrew_cap_seeds.py: a seed's drawn scene, radius bins, outcomes read back."""
 
 import importlib.util
 import json
@@ -10,7 +10,7 @@ import pytest
 
 _ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location(
-    "unscrew_cap_seeds", _ROOT / "benchmarks" / "unscrew_cap_seeds.py"
+    "unscrew_cap_seeds", _ROOT / "tools" / "unscrew_cap_seeds.py"
 )
 seeds_tool = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(seeds_tool)

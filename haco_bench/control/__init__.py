@@ -1,8 +1,6 @@
 """Low-level control: differential IK (mink), joint servos, action handling."""
 
 from haco_bench.control.actions import (
-    ACTION_DIM,
-    SLICES,
     action_bounds,
     clip_action,
     validate_action,
@@ -12,6 +10,6 @@ from haco_bench.control.rotations import mat_to_rot6d, rot6d_to_mat
 from haco_bench.control.servo import JointServos
 
 __all__ = [
-    "ACTION_DIM", "SLICES", "ArmIK", "JointServos", "action_bounds", "clip_action",
+    "ArmIK", "JointServos", "action_bounds", "clip_action",
     "mat_to_rot6d", "rot6d_to_mat", "validate_action",
 ]  # fmt: skip

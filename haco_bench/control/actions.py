@@ -1,4 +1,4 @@
-"""The 62-D action of DESIGN §4: layout, bounds, validation and clipping."""
+"""Bounds, validation and clipping of the 62-D action (its layout: ``haco_bench.spaces``)."""
 
 from __future__ import annotations
 
@@ -6,13 +6,8 @@ import numpy as np
 import numpy.typing as npt
 
 from haco_bench.sim import constants as C
+from haco_bench.spaces import ACTION_DIM, ACTION_SLICES
 
-ACTION_DIM = 62
-SLICES = {
-    "left_ee_pos": slice(0, 3), "left_ee_rot6d": slice(3, 9),
-    "right_ee_pos": slice(9, 12), "right_ee_rot6d": slice(12, 18),
-    "left_hand_q": slice(18, 40), "right_hand_q": slice(40, 62),
-}  # fmt: skip
 # EE position targets are bounded to the robot's reachable workspace box (world frame, m).
 WORKSPACE_LOW = np.array([-0.3, -0.7, 0.76])
 WORKSPACE_HIGH = np.array([0.7, 0.7, 1.5])
@@ -22,10 +17,16 @@ def action_bounds() -> tuple[np.ndarray, np.ndarray]:
     """(low, high) float32 arrays of the action box."""
     lo, hi = np.zeros(ACTION_DIM), np.zeros(ACTION_DIM)
     for side in C.SIDES:
-        lo[SLICES[f"{side}_ee_pos"]], hi[SLICES[f"{side}_ee_pos"]] = WORKSPACE_LOW, WORKSPACE_HIGH
-        lo[SLICES[f"{side}_ee_rot6d"]], hi[SLICES[f"{side}_ee_rot6d"]] = -1.0, 1.0
+        lo[ACTION_SLICES[f"{side}_ee_pos"]], hi[ACTION_SLICES[f"{side}_ee_pos"]] = (
+            WORKSPACE_LOW,
+            WORKSPACE_HIGH,
+        )
+        lo[ACTION_SLICES[f"{side}_ee_rot6d"]], hi[ACTION_SLICES[f"{side}_ee_rot6d"]] = -1.0, 1.0
         rng = np.array([C.HAND_RANGE[C.hand_joint_key(j)] for j in C.HAND_JOINTS])
-        lo[SLICES[f"{side}_hand_q"]], hi[SLICES[f"{side}_hand_q"]] = rng[:, 0], rng[:, 1]
+        lo[ACTION_SLICES[f"{side}_hand_q"]], hi[ACTION_SLICES[f"{side}_hand_q"]] = (
+            rng[:, 0],
+            rng[:, 1],
+        )
     return lo.astype(np.float32), hi.astype(np.float32)
 
 

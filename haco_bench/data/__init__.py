@@ -7,10 +7,8 @@ missing or inconsistent raises :class:`~haco_bench.errors.CorruptDataset` in one
 
 from haco_bench.data.features import (
     DEFAULT_FEATURES,
-    action_names,
     build_features,
     feature_key,
-    state_names,
     step_frame,
 )
 from haco_bench.data.reader import Dataset, load_dataset
@@ -26,10 +24,8 @@ __all__ = [
     "Dataset",
     "DatasetUnion",
     "DatasetWriter",
-    "action_names",
     "build_features",
     "feature_key",
     "load_dataset",
-    "state_names",
     "step_frame",
 ]

@@ -19,8 +19,15 @@ import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
 
-from haco_bench.control.actions import ACTION_DIM, SLICES
-from haco_bench.sim import constants as C
+from haco_bench.spaces import (
+    ACTION_DIM,
+    HAND_JOINT_NAMES,
+    N_PADS,
+    PAD_NAMES,
+    STATE_DIM,
+    action_names,
+    state_names,
+)
 
 # LeRobot's always-present features; shape [1] columns are stored as parquet scalars.
 DEFAULT_FEATURES: dict[str, dict[str, Any]] = {
@@ -42,41 +49,18 @@ _AXES = {
 }
 
 
-def action_names() -> list[str]:
-    """The 62 action entry names, in the order of ``control.actions.SLICES``."""
-    names: list[str] = []
-    for part in SLICES:
-        if part.endswith("ee_pos"):
-            names += [f"{part}_{ax}" for ax in "xyz"]
-        elif part.endswith("ee_rot6d"):
-            names += [f"{part}_{i}" for i in range(6)]
-        else:  # "<side>_hand_q"
-            names += [f"{part}_{j}" for j in C.HAND_JOINTS]
-    assert len(names) == ACTION_DIM
-    return names
-
-
-def state_names() -> list[str]:
-    """The 130 state entry names: q (56), qdot (56), EE pos + rot6d per side (18)."""
-    joints = [f"{s}_{j}" for s in C.SIDES for j in (*C.ARM_JOINTS, *C.HAND_JOINTS)]
-    ee = []
-    for s in C.SIDES:
-        ee += [f"{s}_ee_pos_{a}" for a in "xyz"] + [f"{s}_ee_rot6d_{i}" for i in range(6)]
-    return [f"{j}_q" for j in joints] + [f"{j}_qdot" for j in joints] + ee
-
-
 def feature_key(obs_key: str) -> str:
     """LeRobot key of an observation key: ``images/ego`` -> ``observation.images.ego``."""
     return "observation." + obs_key.replace("/", ".")
 
 
 def _names(obs_key: str, shape: tuple[int, ...]) -> list[str]:
-    if obs_key == "state" and shape == (130,):
+    if obs_key == "state" and shape == (STATE_DIM,):
         return state_names()
-    if obs_key == "masks/tactile" and shape == (len(C.PAD_GEOMS),):
-        return list(C.PAD_GEOMS)
-    if obs_key == "masks/torque" and shape == (len(C.HAND_JOINT_NAMES),):
-        return list(C.HAND_JOINT_NAMES)
+    if obs_key == "masks/tactile" and shape == (N_PADS,):
+        return list(PAD_NAMES)
+    if obs_key == "masks/torque" and shape == (len(HAND_JOINT_NAMES),):
+        return list(HAND_JOINT_NAMES)
     if obs_key in _AXES and len(shape) == len(_AXES[obs_key]):
         return list(_AXES[obs_key])
     if len(shape) == 1:

@@ -18,9 +18,17 @@ from haco_bench.control import (
     mat_to_rot6d,
     rot6d_to_mat,
 )
-from haco_bench.control.actions import SLICES, validate_action
-from haco_bench.sensing.suite import HISTORY, HapticSuite
+from haco_bench.control.actions import validate_action
+from haco_bench.sensing.suite import HapticSuite
 from haco_bench.sim import constants as C
+from haco_bench.spaces import (
+    ACTION_SLICES,
+    DEFAULT_DEFORM_RES,
+    DEFAULT_IMAGE_SIZE,
+    N_PADS,
+    SIDES,
+    observation_shapes,
+)
 from haco_bench.tasks.base import Task, compiled_model, task_class
 
 SETTLE_S = 0.1  # physics time after reset before the first observation (objects settle)
@@ -93,8 +101,8 @@ class HACoEnv(gym.Env):
         self,
         task: str = "unscrew_cap",
         cameras: tuple[str, ...] | list[str] = C.CAMERAS,
-        image_size: int = 128,
-        deform_res: int = 16,
+        image_size: int = DEFAULT_IMAGE_SIZE,
+        deform_res: int = DEFAULT_DEFORM_RES,
         sensor_dropout: float = 0.0,
         render_mode: str | None = None,
         render_size: int = 240,
@@ -136,18 +144,17 @@ class HACoEnv(gym.Env):
         low, high = action_bounds()
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         inf = np.inf
-        obs = {
-            f"images/{c}": spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-            for c in cameras
+        bounds = {
+            "tactile/deform": (0.0, inf),
+            "masks/tactile": (0.0, 1.0),
+            "masks/torque": (0.0, 1.0),
         }
-        obs |= {
-            "state": spaces.Box(-inf, inf, (130,), np.float32),
-            "tactile/wrench": spaces.Box(-inf, inf, (10, HISTORY, 6), np.float32),
-            "tactile/deform": spaces.Box(0.0, inf, (10, deform_res, deform_res), np.float32),
-            "torque": spaces.Box(-inf, inf, (HISTORY, 44), np.float32),
-            "masks/tactile": spaces.Box(0.0, 1.0, (10,), np.float32),
-            "masks/torque": spaces.Box(0.0, 1.0, (44,), np.float32),
-        }
+        obs = {}
+        for key, shape in observation_shapes(cameras, image_size, deform_res).items():
+            if key.startswith("images/"):
+                obs[key] = spaces.Box(0, 255, shape, np.uint8)
+            else:
+                obs[key] = spaces.Box(*bounds.get(key, (-inf, inf)), shape, np.float32)
         self.observation_space = spaces.Dict(obs)
         self._rot_targets = [np.eye(3), np.eye(3)]
         self._hold = 0
@@ -184,14 +191,14 @@ class HACoEnv(gym.Env):
         a, n_clipped = clip_action(a, self.action_space.low, self.action_space.high)
         targets, degenerate = [], 0
         for k, side in enumerate(C.SIDES):
-            rot = rot6d_to_mat(a[SLICES[f"{side}_ee_rot6d"]])
+            rot = rot6d_to_mat(a[ACTION_SLICES[f"{side}_ee_rot6d"]])
             if rot is None:
                 degenerate += 1
             else:
                 self._rot_targets[k] = rot
-            targets.append((a[SLICES[f"{side}_ee_pos"]], self._rot_targets[k]))
+            targets.append((a[ACTION_SLICES[f"{side}_ee_pos"]], self._rot_targets[k]))
         q_arm = self.ik.solve(targets)
-        q_hand = np.concatenate([a[SLICES["left_hand_q"]], a[SLICES["right_hand_q"]]])
+        q_hand = np.concatenate([a[ACTION_SLICES["left_hand_q"]], a[ACTION_SLICES["right_hand_q"]]])
         self.servos.command(self.data, q_arm, q_hand)
         mujoco.mj_step(self.model, self.data, self.n_substeps)
         self.task.after_step(self.model, self.data)
@@ -205,6 +212,28 @@ class HACoEnv(gym.Env):
         terminated = success or status.failure is not None
         info = self._info(status, clipped=n_clipped, degenerate=degenerate, success=success)
         return self._observation(), float(reward), terminated, False, info
+
+    # ------------------------------------------------------------- accessors (the expert's)
+    def ee_pos(self, side: str) -> np.ndarray:
+        """(3,) the measured EE (palm) position of arm ``side``, world frame, m."""
+        return self.data.site_xpos[self._ee_sites[SIDES.index(side)]].copy()
+
+    def ee_rot(self, side: str) -> np.ndarray:
+        """(3, 3) the measured EE (palm) orientation of arm ``side``, world frame."""
+        return self.data.site_xmat[self._ee_sites[SIDES.index(side)]].reshape(3, 3).copy()
+
+    def hand_q(self) -> np.ndarray:
+        """(44,) measured joint positions of both hands (left then right, facts-file order), rad."""
+        return self.data.qpos[self._q_hand].copy()
+
+    def pad_wrench(self, side: str | None = None) -> np.ndarray:
+        """(10, 6) or, for one ``side``, (5, 6): the latest sensed fingertip wrench per pad
+        (force N, torque N·m, pad frame), as the observation's newest history row."""
+        w = self.haptics.wrench
+        if side is None:
+            return w.copy()
+        k = SIDES.index(side) * (N_PADS // len(SIDES))
+        return w[k : k + N_PADS // len(SIDES)].copy()
 
     # ------------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:

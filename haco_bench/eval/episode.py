@@ -16,7 +16,6 @@ worker itself, so frames never travel between processes.
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from typing import Any
 
@@ -25,9 +24,9 @@ import numpy as np
 from haco_bench.control.actions import validate_action
 from haco_bench.errors import one_line
 from haco_bench.eval.metrics import EpisodeMeter
-from haco_bench.expert.recorder import TIMEOUT
-from haco_bench.sim import constants as C
-from haco_policy.api import BUILTIN_POLICIES
+from haco_bench.policies import load_policy, policy_kwargs, seed_globals
+from haco_bench.registration import TIMEOUT, make_env
+from haco_bench.spaces import CAMERAS
 
 POLICY_ERROR = "policy_error"
 VIDEO_SIZE = 160  # px per view in the video mosaic
@@ -49,40 +48,10 @@ class EpisodeJob:
     inference: tuple[tuple[str, float], ...] = ()  # a checkpoint's inference overrides
 
 
-def policy_kwargs(
-    policy: str, seed: int, device: str, inference: tuple[tuple[str, float], ...] = ()
-) -> dict[str, Any]:
-    """What ``load_policy`` gets besides the env: random's seed, a learned policy's device,
-    a checkpoint's inference overrides."""
-    extra = {"inference": dict(inference)} if inference else {}
-    if policy == "random":
-        return {"seed": int(seed)} | extra
-    return extra if policy in BUILTIN_POLICIES else {"device": device} | extra
-
-
-def seed_globals(seed: int, policy: str) -> None:
-    """Seed numpy's and torch's global generators, and run torch on one intra-op thread.
-    torch is imported first for every policy that may use it: seeding only an already
-    imported torch left the first episode of each worker process unseeded, so results
-    depended on how episodes met workers. The thread count changes how torch's CPU
-    kernels sum, so an in-process episode (``--workers 1``, the trace tool, takeover
-    collection) on torch's default threads drifted from the same episode in a
-    single-threaded worker process (a HACo checkpoint: drop at step 652, not 580)."""
-    np.random.seed(seed % 2**32)
-    if policy not in BUILTIN_POLICIES or "torch" in sys.modules:
-        import torch
-
-        torch.manual_seed(seed)
-        torch.set_num_threads(1)
-
-
 def run_episode(job: EpisodeJob) -> dict[str, Any]:
     """Roll out ``job``; returns its result row (see ``haco_bench.eval.schema``)."""
-    from haco_bench.expert.recorder import make_env
-    from haco_policy import load_policy
-
     t0 = time.perf_counter()
-    cameras = C.CAMERAS if job.images else ()
+    cameras = CAMERAS if job.images else ()
     render = {"render_mode": "rgb_array", "render_size": VIDEO_SIZE} if job.video else {}
     env = make_env(job.task, cameras, job.image_size, job.max_steps, **render)
     base = env.unwrapped

@@ -37,10 +37,12 @@ from haco_bench import kernels
 from haco_bench import provenance as _provenance
 from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import HacoError, one_line, require_int
-from haco_bench.eval.episode import EpisodeJob, policy_kwargs, run_episode
+from haco_bench.eval.episode import EpisodeJob, run_episode
 from haco_bench.eval.metrics import summarize
 from haco_bench.eval.schema import SCHEMA, SCHEMA_VERSION
-from haco_policy.api import BUILTIN_POLICIES, policy_checksum
+from haco_bench.policies import BUILTIN_POLICIES, load_policy, policy_checksum, policy_kwargs
+from haco_bench.registration import env_id, make_env, registered_tasks, resolve_task
+from haco_bench.tasks import task_class
 
 BACKENDS = ("process", "ray")
 PARTIAL_FORMAT = 1
@@ -53,16 +55,13 @@ class EvalError(HacoError, ValueError):
 # ----------------------------------------------------------------------------- checks
 def resolve_tasks(tasks: str | Sequence[str]) -> list[str]:
     """Task names for ``all``, one id, a comma-separated list, or a sequence of ids."""
-    from haco_bench.cli import _resolve_task
-    from haco_bench.registration import registered_tasks
-
     if isinstance(tasks, str):
         tasks = [t.strip() for t in tasks.split(",") if t.strip()]
     if list(tasks) == ["all"]:
         return [info["task"] for info in registered_tasks().values()]
     if not tasks:
         raise EvalError("no task given")
-    names = [_resolve_task(t) for t in tasks]
+    names = [resolve_task(t) for t in tasks]
     return list(dict.fromkeys(names))
 
 
@@ -94,9 +93,6 @@ def _check_inference(inference) -> tuple[tuple[str, float], ...]:
 def _probe_policy(policy: str, task: str, device: str, inference=()) -> None:
     """Load the policy once on the first task's env: a policy that cannot load stops the
     run here, with its reason, instead of failing every episode."""
-    from haco_bench.expert.recorder import make_env
-    from haco_policy import load_policy
-
     env = make_env(task, (), 32)
     try:
         env.reset(seed=0)
@@ -226,9 +222,6 @@ def evaluate(
     """
     from tqdm import tqdm
 
-    from haco_bench.expert.recorder import env_id_of
-    from haco_bench.tasks import task_class
-
     t0 = time.perf_counter()
     names = resolve_tasks(tasks)
     require_int("--episodes", episodes, EvalError)
@@ -260,7 +253,7 @@ def evaluate(
     seeds = {t: (spec.eval_seed_start if seed is None else seed) for t, spec in specs.items()}
 
     def artifact(kind: str, t: str, i: int, ext: str) -> str:
-        return str(art / kind / f"{env_id_of(t).removeprefix('HACo/')}_{i:03d}_seed{seeds[t] + i}.{ext}")  # fmt: skip
+        return str(art / kind / f"{env_id(t).removeprefix('HACo/')}_{i:03d}_seed{seeds[t] + i}.{ext}")  # fmt: skip
 
     jobs = [
         EpisodeJob(
@@ -290,13 +283,13 @@ def evaluate(
         "format": PARTIAL_FORMAT,
         "policy": policy,
         "checksum": checksum,
-        "tasks": [env_id_of(t) for t in names],
+        "tasks": [env_id(t) for t in names],
         "settings": settings,
         "kernels": kernels.state()["env"],  # rows of one file come from one set of kernels
     }
     partial = _partial_path(out)
     done = _load_partial(partial, header)
-    todo = [j for j in jobs if (env_id_of(j.task), j.index) not in done]
+    todo = [j for j in jobs if (env_id(j.task), j.index) not in done]
     log = _PartialLog(partial, header, list(done.values()))
     rows = dict(done)
     try:
@@ -324,11 +317,11 @@ def evaluate(
         "provenance": {},
     }
     for t in names:
-        env_id = env_id_of(t)
-        task_rows = [rows[(env_id, i)] for i in range(episodes)]
+        eid = env_id(t)
+        task_rows = [rows[(eid, i)] for i in range(episodes)]
         for r in task_rows:
             r["artifacts"] = {k: _relative(v, out.parent) for k, v in r["artifacts"].items()}
-        result["tasks"][env_id] = {
+        result["tasks"][eid] = {
             "spec_sha256": spec_sha256(t),
             "max_episode_steps": max_steps or specs[t].max_episode_steps,
             "seeds": [seeds[t], seeds[t] + episodes - 1],
@@ -342,7 +335,7 @@ def evaluate(
         "policy_checksum": checksum,
         "seeds": {
             "rule": "episode i of a task uses seed start + i",
-            "start": {env_id_of(t): s for t, s in seeds.items()},
+            "start": {env_id(t): s for t, s in seeds.items()},
             "episodes": episodes,
         },
         "wall_s": round(time.perf_counter() - t0, 2),

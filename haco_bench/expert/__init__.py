@@ -6,15 +6,17 @@ from haco_bench.expert.compliance import (
     ComplianceParams,
     FingertipForceQP,
 )
-from haco_bench.expert.motions import bottle_wrap, cap_press_turn, cap_scissor_lift, hold_action
+from haco_bench.expert.motions import hold_action
+from haco_bench.expert.operator import ScriptedOperator
+from haco_bench.expert.plans import PLANS, scripted_plan
 
 __all__ = [
     "ArmAdmittance",
     "ComplianceLayer",
     "ComplianceParams",
     "FingertipForceQP",
-    "bottle_wrap",
-    "cap_press_turn",
-    "cap_scissor_lift",
+    "PLANS",
+    "ScriptedOperator",
     "hold_action",
+    "scripted_plan",
 ]

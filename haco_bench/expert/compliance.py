@@ -20,10 +20,11 @@ import numpy as np
 import numpy.typing as npt
 import qpsolvers
 
-from haco_bench.control.actions import SLICES, validate_action
+from haco_bench.control.actions import validate_action
 from haco_bench.control.rotations import mat_to_rot6d, rot6d_to_mat
 from haco_bench.errors import InvalidTaskSpec
 from haco_bench.sim import constants as C
+from haco_bench.spaces import ACTION_SLICES, PAD_SLICES
 
 PerPad = float | tuple[float, ...]  # one value, one per pad of a hand (5), or all 10 pads
 
@@ -227,7 +228,7 @@ class FingertipForceQP:
         joints = [model.joint(f"{side}_{j}") for j in C.HAND_JOINTS]
         self.dofs = np.array([j.dofadr[0] for j in joints])
         self.q_lo, self.q_hi = np.array([j.range for j in joints]).T
-        self.sites = np.array([model.site(s).id for s in C.PAD_SITES[5 * k : 5 * k + 5]])
+        self.sites = np.array([model.site(s).id for s in C.PAD_SITES[PAD_SLICES[C.SIDES[k]]]])
         pads = slice(5 * k, 5 * k + 5)
         self.force_limit = per_pad(params.force_limit_n)[pads]
         self.stiffness = per_pad(params.pad_stiffness_n_per_m)[pads]
@@ -300,11 +301,13 @@ class ComplianceLayer:
         env = self.env
         for k, side in enumerate(C.SIDES):
             self.dx[k] = self.arms[k].step(self.wrist_wrench(k), env.dt)
-            a[SLICES[f"{side}_ee_pos"]] += self.dx[k][:3]
-            rot = rot6d_to_mat(a[SLICES[f"{side}_ee_rot6d"]])
+            a[ACTION_SLICES[f"{side}_ee_pos"]] += self.dx[k][:3]
+            rot = rot6d_to_mat(a[ACTION_SLICES[f"{side}_ee_rot6d"]])
             if self.dx[k].size == 6 and rot is not None:
-                a[SLICES[f"{side}_ee_rot6d"]] = mat_to_rot6d(rotvec_to_mat(self.dx[k][3:]) @ rot)
-            hand = SLICES[f"{side}_hand_q"]
-            wrench = env.haptics.wrench[5 * k : 5 * k + 5]
+                a[ACTION_SLICES[f"{side}_ee_rot6d"]] = mat_to_rot6d(
+                    rotvec_to_mat(self.dx[k][3:]) @ rot
+                )
+            hand = ACTION_SLICES[f"{side}_hand_q"]
+            wrench = env.pad_wrench(side)
             self.dq[k], a[hand] = self.hands[k].step(env.data, wrench, a[hand])
         return a

@@ -9,15 +9,14 @@ from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench
 from haco_bench.sensing.history import History
 from haco_bench.sensing.torque import hand_joint_torques
 from haco_bench.sim import constants as C
-
-HISTORY = 9
+from haco_bench.spaces import DEFAULT_DEFORM_RES, HISTORY
 
 
 class HapticSuite:
     """Reads wrench (10, 6), deformation (10, R, R) and hand torques (44,) once per control
     step, keeps 9-step histories, and applies per-episode sensor dropout (zeros + mask 0)."""
 
-    def __init__(self, model: mujoco.MjModel, deform_res: int = 16) -> None:
+    def __init__(self, model: mujoco.MjModel, deform_res: int = DEFAULT_DEFORM_RES) -> None:
         self.model = model
         self.res = deform_res
         self.pad_geoms = np.array([model.geom(g).id for g in C.PAD_GEOMS])

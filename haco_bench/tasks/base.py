@@ -124,6 +124,11 @@ def geom_sets_touch(data: mujoco.MjData, first: np.ndarray, second: np.ndarray) 
     return bool(np.any((first[g[:, 0]] & second[g[:, 1]]) | (first[g[:, 1]] & second[g[:, 0]])))
 
 
+def uniform(rng: np.random.Generator, lohi: tuple[float, float]) -> float:
+    """One draw from U(lo, hi) of a spec's ``[lo, hi]`` randomisation range."""
+    return float(rng.uniform(*lohi))
+
+
 def set_free_pose(data: mujoco.MjData, qadr: int, pos: np.ndarray, rot: np.ndarray) -> None:
     """Put a free joint (qpos address ``qadr``) at world position ``pos``, rotation ``rot``."""
     quat = np.zeros(4)

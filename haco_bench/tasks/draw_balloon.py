@@ -1,22 +1,51 @@
 """HACo/DrawBalloon-v0: hold a balloon on its stand, draw a smiley face on it with a marker.
 
-Physics. MuJoCo's flex has no inflation pressure, so the balloon is a light rigid sphere
-(latex plus the air inside, most of its weight carried by buoyancy through ``gravcomp``)
-whose skin is a soft contact: the penetration of a contact is the skin's indentation, and
-its force grows about linearly with it (≈ 0.2 N/mm with the spec's ``solref``; the soft
-constraint's stiffness scales with the contact's effective mass, which for a light sphere
-is its own mass whatever touches it, so one calibration holds for the marker tip and the
-fingers alike). It rests on a ring stand and the left fingertips hold it there. The
-marker is a free body (a jumbo barrel + a felt tip) that starts in the right hand's power
-grasp (placed at reset where the digits touch its barrel; the servos squeeze past that).
-Every control step, where the tip touches the skin with a normal force inside the
-spec's ink band, the contact point is recorded in the balloon's body frame: those are the
-strokes, drawn into the render and scored against a smiley template (two eye strokes and
-a mouth arc on the top of the balloon). Failures come from the physics: ``pop`` (the tip's
-normal force, the hands' total squeeze or any indentation over a limit), ``pen_slip``
-(the marker moved in the grasp: its pose in the right palm frame drifted past a limit
-since it was grasped), ``drop`` (marker or balloon falling, or the balloon rolling off
-its stand).
+## Description
+The left fingertips hold a balloon on its ring stand while the right hand draws a smiley
+face on the balloon's top with a marker, pressing hard enough to lay ink and not so hard
+as to pop it. MuJoCo's flex has no inflation pressure, so the balloon is a light rigid
+sphere (latex plus the air inside, most of its weight carried by buoyancy through
+``gravcomp``) whose skin is a soft contact: the penetration of a contact is the skin's
+indentation, and its force grows about linearly with it (≈ 0.2 N/mm with the spec's
+``solref``; the soft constraint's stiffness scales with the contact's effective mass,
+which for a light sphere is its own mass whatever touches it, so one calibration holds
+for the marker tip and the fingers alike). It rests on a ring stand and the left
+fingertips hold it there. The marker is a free body (a jumbo barrel + a felt tip) held
+in the right hand's power grasp. Every control step, where the tip touches the skin with
+a normal force inside the spec's ink band, the contact point is recorded in the
+balloon's body frame: those are the strokes, drawn into the render and scored against a
+smiley template (two eye strokes and a mouth arc on the top of the balloon).
+
+## Success and Failure
+Success: the ink covers ``coverage`` of the template's points (a point is covered when
+ink lies within the line radius) while the marker is held, for ``success_hold_s``.
+Progress: 0.1 while the marker is held + 0.9 × coverage / ``coverage``. Failures come from
+the physics: ``pop`` (the tip's normal force, the hands' total squeeze or any indentation
+over a limit), ``pen_slip`` (the marker moved in the grasp: its pose in the right palm
+frame drifted past a limit since it was grasped), ``drop`` (marker or balloon falling,
+the marker below the table top, or the balloon rolling off its stand). Success and
+failure terminate the episode; ``max_episode_steps`` truncates it. The task's measures
+(coverage, ink points, tip force and indentation, squeeze, pen slip, …) are in ``info``
+under ``task/``.
+
+## Starting State
+The balloon resting on its stand, no ink. The left hand over the balloon, palm down,
+fingers toward -y; the right hand holding the marker in its power grasp, placed at reset
+where the digits touch its barrel, with the servos squeezing past that
+(``plan.grip_squeeze``). ``[randomization]`` draws, from the episode seed: the stand's
+position (x, y), the balloon's radius and mass, skin and barrel friction, and where along
+the barrel the grasp holds the marker.
+
+## Arguments
+``gym.make("HACo/DrawBalloon-v0", **kwargs)`` passes ``kwargs`` to
+``haco_bench.envs.base.HACoEnv``: ``cameras``, ``image_size``, ``deform_res``,
+``sensor_dropout``, ``render_mode``, ``render_size``. The task's own parameters (balloon,
+stand, marker, ink band, template, limits, randomisation, the scripted expert's plan and
+gains) are the spec ``tasks/draw_balloon.toml``; ``DrawBalloon(spec)`` takes a
+``DrawBalloonSpec`` in its place.
+
+## Version History
+* v0: first version.
 """
 
 from __future__ import annotations
@@ -27,9 +56,9 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
-from haco_bench.sim.grasp import BARREL_AXIS, BARREL_TOUCH, barrel_grip_q
+from haco_bench.sim.poses import BARREL_AXIS, BARREL_TOUCH, BRACE_ROT, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, set_free_pose
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, set_free_pose, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _RING_SEGMENTS = 12
@@ -39,7 +68,7 @@ _INK_RGBA = np.array([0.05, 0.05, 0.1, 1.0], np.float32)
 # thumb up.
 GRIP_ROT = np.column_stack([(0, 1, 0), (0, 0, 1), (1, 0, 0)]).astype(float)
 # The marker's frame in the right palm frame (x = palm x, y = -palm z, z from tip to cap =
-# palm y): its barrel lies along BARREL_AXIS of `haco_bench.sim.grasp` (the power grasp
+# palm y): its barrel lies along BARREL_AXIS of `haco_bench.sim.poses` (the power grasp
 # of a 22 mm barrel; the spec's pen radius is that barrel's).
 PEN_IN_PALM = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
@@ -254,20 +283,19 @@ class DrawBalloon(Task):
     # ---------------------------------------------------------------------------- reset
     def reset(self, model, pristine, data, rng) -> None:
         r = self.spec.randomization
-        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
-        scale = u(r.radius_scale)
+        scale = uniform(rng, r.radius_scale)
         radius = pristine.geom_size[self.skin, 0] * scale
         model.geom_size[self.skin, 0] = radius
         model.geom_rbound[self.skin] = radius
         model.geom_aabb[self.skin, 3:] = radius
-        ms = u(r.mass_scale)
+        ms = uniform(rng, r.mass_scale)
         model.body_mass[self.balloon] = pristine.body_mass[self.balloon] * ms
         model.body_inertia[self.balloon] = 2 / 3 * model.body_mass[self.balloon] * radius**2
-        mu = u(r.friction)
+        mu = uniform(rng, r.friction)
         model.geom_friction[self.skin, 0] = pristine.geom_friction[self.skin, 0] * mu
         barrel = self.pen_geoms[0]
         model.geom_friction[barrel, 0] = pristine.geom_friction[barrel, 0] * mu
-        stand = np.array([u(r.balloon_x), u(r.balloon_y), TABLE_Z])
+        stand = np.array([uniform(rng, r.balloon_x), uniform(rng, r.balloon_y), TABLE_Z])
         model.body_pos[self.stand] = stand
         data.qpos[self.balloon_q : self.balloon_q + 7] = np.r_[
             stand + [0, 0, self._rest_height(radius) + 1e-4], 1.0, 0, 0, 0
@@ -276,7 +304,7 @@ class DrawBalloon(Task):
         mujoco.mj_kinematics(model, data)
         palm_pos = data.xpos[self.right_palm]
         palm_rot = data.xmat[self.right_palm].reshape(3, 3)
-        centre = BARREL_AXIS + [0.0, u(r.pen_slide_m), 0.0]
+        centre = BARREL_AXIS + [0.0, uniform(rng, r.pen_slide_m), 0.0]
         data.qpos[self.hand_q_right] = barrel_grip_q(BARREL_TOUCH)
         set_free_pose(data, self.pen_q, palm_pos + palm_rot @ centre, palm_rot @ PEN_IN_PALM)
         self._reset_state()
@@ -411,8 +439,6 @@ class DrawBalloon(Task):
 
     # ---------------------------------------------------------------------- start pose
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        from haco_bench.expert.motions import BRACE_ROT  # left palm down, fingers toward -y
-
         return [
             (np.array([0.12, 0.26, TABLE_Z + 0.25]), BRACE_ROT),
             (np.array([0.14, -0.12, TABLE_Z + 0.30]), GRIP_ROT),
@@ -422,21 +448,6 @@ class DrawBalloon(Task):
         """Servo targets at the start: left hand open; right hand squeezing the marker
         (`reset` puts its joints at BARREL_TOUCH, where the digits touch the barrel)."""
         return np.r_[np.zeros(C.N_HAND), barrel_grip_q(BARREL_TOUCH + self.spec.plan.grip_squeeze)]
-
-    def plan(self, env):
-        """The scripted, force-blind operator plan: the left fingertips press the balloon
-        onto its stand; the right hand draws the smiley's strokes with the marker tip pressed
-        through the skin (haco_bench.expert.drawing)."""
-        from haco_bench.expert.drawing import balloon_brace, draw_strokes
-
-        p = self.spec.plan
-        left = None
-        for left in balloon_brace(env, polar_deg=p.brace_polar_deg, depth_m=p.brace_depth_m):
-            yield left
-        strokes = template_strokes(self.spec.template, step_m=0.002)
-        yield from draw_strokes(
-            env, strokes, depth_m=p.press_depth_m, speed_m_s=p.speed_m_s, left=left
-        )
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         return {

@@ -1,41 +1,76 @@
 """HACo/InsertCard-v0: slide a playing card into the fingertip grasp that holds another.
 
+## Description
 Card A lies on the table under three left fingertips in a row along it; the right hand
 holds card B by its trailing end in a scissor grip (index and middle pads) and slides it,
 tip first, along A and under the left fingertips, which open to let it in and close on
-both cards. Success: B over A by ``inserted`` of its length, along A (``align_deg``,
+both cards.
+
+Cards are rigid strips on yielding hinges (DESIGN §11). A card is a chain of ``strips``
+thin boxes along its long side, each hinged to the previous one about the card's short
+axis. A hinge's stiffness is the strip's bending stiffness, EI / L_strip with
+EI = E t³ W / 12; past the yield bend (``hinge_yield``: where the outer fibre reaches
+``yield_strain``) the hinge yields for good (``springyield``: the plastic offset it keeps
+is the crease). Each card's strips collide with the hands, the table and the other card
+but not with each other (a chain's neighbours are filtered as parent and child; the rest
+through the card's own contype bit). Two numerical choices, both because MuJoCo's soft
+contacts penetrate: the collision boxes are ``contact_thickness_m`` thick (a fingertip pad
+sinks about 1 mm into what it presses and would reach the table through a 0.3 mm box),
+and a card's inertia is ``inertial_mass_kg`` with gravity compensated down to its weight
+``mass_kg`` (a soft contact is as stiff as the bodies in it are heavy: at 1.8 g a pad
+sinks through the card).
+
+## Success and Failure
+Success: B over A by ``inserted`` of its length, along A (``align_deg``,
 ``align_offset_m``), held by the left hand alone (touching it, lying on A, the right hand
-off it), for ``success_hold_s``.
+off it), for ``success_hold_s``. Progress: B's share over A / ``inserted``. Failures, from
+the physics: ``crease`` (a permanent bend, the largest plastic hinge offset, over
+``crease_deg``: a card pushed on against a stop buckles between the hands), ``drop``
+(card A dragged ``drop_distance_m`` or a card off the table, or card B in neither hand
+for ``drop_hold_s``). Success and failure terminate the episode; ``max_episode_steps``
+truncates it. The task's measures (B's overlap, yaw and offset against A, the crease,
+how far A moved, which hands touch B, how long B has been loose) are in ``info`` under
+``task/``.
 
-Physics (DESIGN §11, cards as rigid strips on yielding hinges). A card is a chain of
-``strips`` thin boxes along its long side, each hinged to the previous one about the
-card's short axis. A hinge's stiffness is the strip's bending stiffness, EI / L_strip with
-EI = E t³ W / 12; past ``yield_rad`` of bend the hinge yields for good (``springyield``:
-the plastic offset it keeps is the crease). Each card's strips collide with the hands,
-the table and the other card but not with each other (a chain's neighbours are filtered
-as parent and child; the rest through the card's own contype bit). Two numerical
-choices, both because MuJoCo's soft contacts penetrate: the collision boxes are
-``contact_thickness_m`` thick (a fingertip pad sinks about 1 mm into what it presses and
-would reach the table through a 0.3 mm box), and a card's inertia is ``inertial_mass_kg``
-with gravity compensated down to its weight ``mass_kg`` (a soft contact is as stiff as the
-bodies in it are heavy: at 1.8 g a pad sinks through the card).
+## Starting State
+Both cards flat, A on the table, B in the right hand's scissor grip, flat in the gap
+between the index and middle pads, its trailing end ``grip_overlap_m`` behind the pad
+centres. The left ring pad is 4 cm over its place on A; card B's tip, in the grip, is
+``b_gap_m`` short of A's near end and ``b_lift_m`` over A's top. ``[randomization]``
+draws, from the episode seed: card A's place (across and along), where along B the grip
+holds it, card friction and the hinges' stiffness.
 
-Failures, from the physics: ``crease`` (a permanent bend, the largest plastic hinge
-offset, over ``crease_deg``: a card pushed on against a stop buckles between the hands),
-``drop`` (card A dragged ``drop_distance_m`` or a card off the table, or card B in
-neither hand for ``drop_hold_s``).
+## Arguments
+``gym.make("HACo/InsertCard-v0", **kwargs)`` passes ``kwargs`` to
+``haco_bench.envs.base.HACoEnv``: ``cameras``, ``image_size``, ``deform_res``,
+``sensor_dropout``, ``render_mode``, ``render_size``. The task's own parameters (card
+stock and geometry, layout, limits, randomisation, the scripted expert's plan and gains)
+are the spec ``tasks/insert_card.toml``; ``InsertCard(spec)`` takes an ``InsertCardSpec``
+in its place.
+
+## Version History
+* v0: first version.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.poses import CARD_LEFT_ROT, CARD_RIGHT_ROT, left_card_q, right_card_q
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, geom_sets_touch, set_free_pose
+from haco_bench.tasks.base import (
+    Task,
+    TaskStatus,
+    compiled_model,
+    geom_sets_touch,
+    set_free_pose,
+    uniform,
+)
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 CARD_BITS = 8 | 16  # contype bits of the cards (one each), above the scene's 1, 2, 4
@@ -224,12 +259,13 @@ class InsertCard(Task):
 
     def reset(self, model, pristine, data, rng) -> None:
         r, p = self.spec.randomization, self.spec.plan
-        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
         geoms = np.r_[self.a.geoms, self.b.geoms]
-        model.geom_friction[geoms, 0] = pristine.geom_friction[geoms, 0] * u(r.friction)
+        model.geom_friction[geoms, 0] = pristine.geom_friction[geoms, 0] * uniform(rng, r.friction)
         hinges = np.r_[self.a.hinges, self.b.hinges]
-        model.jnt_stiffness[hinges] = pristine.jnt_stiffness[hinges] * u(r.stiffness_scale)
-        data.qpos[self.a_q : self.a_q + 2] += [u(r.cards_x_m), u(r.cards_y_m)]
+        model.jnt_stiffness[hinges] = pristine.jnt_stiffness[hinges] * uniform(
+            rng, r.stiffness_scale
+        )
+        data.qpos[self.a_q : self.a_q + 2] += [uniform(rng, r.cards_x_m), uniform(rng, r.cards_y_m)]
         # B between the right index and middle pads (the hand is at its start pose): flat in
         # the gap, along the fingers, its trailing end grip_overlap_m behind the pad centres
         mujoco.mj_kinematics(model, data)
@@ -239,7 +275,7 @@ class InsertCard(Task):
         normal -= along * np.dot(normal, along)
         normal /= np.linalg.norm(normal)
         rot = np.column_stack([along, np.cross(normal, along), normal])
-        end = 0.5 * (pi + pm) - along * (p.grip_overlap_m + u(r.b_slide_m))
+        end = 0.5 * (pi + pm) - along * (p.grip_overlap_m + uniform(rng, r.b_slide_m))
         set_free_pose(data, self.b_q, end, rot)
         mujoco.mj_kinematics(model, data)
         self._a_start = self._mid(*self.a.ends(data))
@@ -295,21 +331,69 @@ class InsertCard(Task):
 
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Left: the ring pad 4 cm over its place on A; right: card B's tip, in the grip,
-        just short of A and over it (`haco_bench.expert.inserting.start_poses`)."""
-        from haco_bench.expert.inserting import start_poses
-
+        just short of A and over it (`start_poses`)."""
         return start_poses(self)
 
     def initial_hand_q(self) -> np.ndarray:
-        from haco_bench.expert.inserting import left_card_q, right_card_q
-
         return np.r_[left_card_q(), right_card_q(self.spec.plan.grip_squeeze_rad)]
-
-    def plan(self, env):
-        """The scripted, force-blind operator plan (haco_bench.expert.inserting)."""
-        from haco_bench.expert.inserting import slide_in
-
-        yield from slide_in(env)
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         return {"card_a": np.r_[self.a.ends(data)], "card_b": np.r_[self.b.ends(data)]}
+
+
+def unit_xy(v: np.ndarray) -> np.ndarray:
+    v = np.array(v, dtype=np.float64)
+    v[2] = 0.0
+    return v / np.linalg.norm(v)
+
+
+def card_top_z(task) -> float:
+    """Height of a card's top face lying on the table."""
+    return TABLE_Z + task.spec.card.contact_thickness_m
+
+
+def stop_point(task, ends_a) -> np.ndarray:
+    """Where the left ring pad holds card A: on its centre line, ``stop_past_end_m`` past
+    its +y end, at its top face."""
+    a0, a1 = ends_a
+    p = a1 + unit_xy(a1 - a0) * task.spec.plan.stop_past_end_m
+    return np.r_[p[:2], card_top_z(task)]
+
+
+@functools.lru_cache(maxsize=8)
+def _pads_in_ee(task_cls, spec) -> dict[str, np.ndarray]:
+    """Pad geometry in the EE frames with the start grips (hand kinematics only):
+    ``ring`` (3, 3), the left ring pad's centre, half-axis and (radius, 0, 0); ``grip``
+    (3,), the midpoint of the right index and middle pad centres (where
+    `InsertCard.reset` puts card B)."""
+    m = compiled_model(task_cls, spec)
+    d = mujoco.MjData(m)
+    q = np.r_[left_card_q(), right_card_q(spec.plan.grip_squeeze_rad)]
+    d.qpos[[m.joint(f"{s}_{j}").qposadr[0] for s in C.SIDES for j in C.HAND_JOINTS]] = q
+    mujoco.mj_kinematics(m, d)
+
+    def local(side: str, point: np.ndarray) -> np.ndarray:
+        ee = m.site(f"{side}_ee").id
+        return d.site_xmat[ee].reshape(3, 3).T @ (point - d.site_xpos[ee])
+
+    g = m.geom("left_ring_pad").id
+    axis = d.geom_xmat[g].reshape(3, 3)[:, 2] * m.geom_size[g, 1]
+    ee_rot = d.site_xmat[m.site("left_ee").id].reshape(3, 3)
+    ring = np.array([local("left", d.geom_xpos[g]), ee_rot.T @ axis, [m.geom_size[g, 0], 0, 0]])
+    mid = 0.5 * sum(d.geom_xpos[m.geom(f"right_{f}_pad").id] for f in ("index", "middle"))
+    return {"ring": ring, "grip": local("right", mid)}
+
+
+def start_poses(task) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Left: the ring pad 4 cm over its point on A as built; right: card B's tip (in the
+    grip) ``b_gap_m`` short of A's -y end, ``b_lift_m`` over A's top."""
+    c, lay = task.spec.card, task.spec.layout
+    a0 = np.array([lay.x_m, lay.a_start_y_m, TABLE_Z])
+    along = np.array([0.0, c.length_m, 0.0])
+    pads = _pads_in_ee(type(task), task.spec)
+    centre, half = (CARD_LEFT_ROT @ v for v in pads["ring"][:2])
+    low = min(centre + half, centre - half, key=lambda v: v[2]) - [0.0, 0.0, pads["ring"][2, 0]]
+    left = stop_point(task, (a0, a0 + along)) + [0.0, 0.0, 0.04] - low
+    tip = np.array([lay.x_m, lay.a_start_y_m - lay.b_gap_m, card_top_z(task) + lay.b_lift_m])
+    grip = tip - CARD_RIGHT_ROT[:, 2] * (c.length_m - task.spec.plan.grip_overlap_m)
+    return [(left, CARD_LEFT_ROT), (grip - CARD_RIGHT_ROT @ pads["grip"], CARD_RIGHT_ROT)]

@@ -1,35 +1,60 @@
 """HACo/OpenBook-v0: separate an interior section of a book's pages with the thumb, turn it
 across the spine, hold the book open.
 
-Physics. The book lies on a plinth (a stand whose edge the fore-edge overhangs, so a
-thumb can reach the whole edge) with its spine along x. The back cover, with the binding,
-is a free body; the page blocks (each a rigid plate standing for a few sheets) and the
-front cover are plates hinged to it (DESIGN §11: page plates on spine hinges), all on one
-spine axis at the top of the stack, each plate offset below it by its depth in the stack.
-A common axis is what lets a section turn as one: plates hinged each at its own height
-stay parallel only while their hinge offsets keep them apart, which they stop doing by
-about 20° (they then jam or fan), and turned over, the common axis puts the top plate
-lowest, as in a real book. A plate turns about -x: 0 flat, 180° lying over the spine (a
-turned section settles a little past that onto the plinth's far side); it rests on its
-hinge's lower limit when flat, so each hinge carries its plate's weight and the plates do
-not touch until pressed. A small
-hinge stiffness is the pages' bend at the spine. Plates collide with each other, the
-plinth and the hands (not with the back cover they hang from).
+## Description
+The book lies on a plinth (a stand whose edge the fore-edge overhangs, so a thumb can
+reach the whole edge) with its spine along x. The back cover, with the binding, is a free
+body; the page blocks (each a rigid plate standing for a few sheets) and the front cover
+are plates hinged to it (DESIGN §11: page plates on spine hinges), all on one spine axis
+at the top of the stack, each plate offset below it by its depth in the stack. A common
+axis is what lets a section turn as one: plates hinged each at its own height stay
+parallel only while their hinge offsets keep them apart, which they stop doing by about
+20° (they then jam or fan), and turned over, the common axis puts the top plate lowest,
+as in a real book. A plate turns about -x: 0 flat, 180° lying over the spine (a turned
+section settles a little past that onto the plinth's far side); it rests on its hinge's
+lower limit when flat, so each hinge carries its plate's weight and the plates do not
+touch until pressed. A small hinge stiffness is the pages' bend at the spine. Plates
+collide with each other, the plinth and the hands (not with the back cover they hang
+from).
 
-Measures for the task: each plate's turn angle, each hinge's load (the force between
-plate and back cover, from ``mj_rnePostConstraint``: the ``tear`` signal), and whether
-the turned plates form an interior section (every plate above some interior block turned
-past the spine, every one below it still flat: the success condition).
+The thumb separates the section by friction: its pad, pressed into the fore-edge inside
+the stack and drawn up, lifts the plates it touches and every plate above them; carried
+round the spine, it turns that section over. The left hand's fingertips then hold the
+book open.
 
-The thumb separates the section by friction: its pad, pressed into the fore-edge
-inside the stack and drawn up, lifts the plates it touches and every plate above them;
-carried round the spine, it turns that section over. Failures come from the physics:
-``tear`` (one plate's hinge load over the limit: a thumb pushing into the edge or
-wrenching the section loads the spine), ``crumple`` (the hands' normal force on the page
-blocks over the limit), ``drop`` (the book shoved along or lifted off its plinth).
-Success: an interior section turned past the spine (every plate above some block past
-``turned_deg``, the rest flat, at least two of each) and held open there by the left
-hand (touching the turned section), for 1 s.
+## Success and Failure
+The task measures each plate's turn angle, each hinge's load (the force between plate and
+back cover, from ``mj_rnePostConstraint``: the ``tear`` signal), and whether the turned
+plates form an interior section (every plate above some interior block turned past the
+spine, every one below it still flat). Success: an interior section turned past the
+spine (every plate above some block past ``turned_deg``, the rest flat, at least two of
+each) and held open there by the left hand (touching the turned section), for
+``success_hold_s`` (1 s). Progress: the front cover's turn / ``turned_deg`` while at
+least two plates stay flat (under ``flat_deg``). Failures come from the physics: ``tear``
+(one plate's hinge load over the limit: a thumb pushing into the edge or wrenching the
+section loads the spine), ``crumple`` (the hands' normal force on the page blocks over
+the limit), ``drop`` (the book shoved along or lifted off its plinth). Success and
+failure terminate the episode; ``max_episode_steps`` truncates it. The task's measures
+(section plates, held open, front cover angle, flat plates, the largest hinge load, the
+hands' force on the pages, how far the book moved) are in ``info`` under ``task/``.
+
+## Starting State
+The book closed on its plinth, every plate flat. The left hand's fingers point down over
+the book's far side; the right hand is in its thumb pose, the thumb 5 cm out from the
+fore-edge. ``[randomization]`` draws, from the episode seed: the book's place (along the
+spine and across it), the page blocks' mass, page and cover friction, and the spine
+stiffness.
+
+## Arguments
+``gym.make("HACo/OpenBook-v0", **kwargs)`` passes ``kwargs`` to
+``haco_bench.envs.base.HACoEnv``: ``cameras``, ``image_size``, ``deform_res``,
+``sensor_dropout``, ``render_mode``, ``render_size``. The task's own parameters (book and
+plinth geometry, page blocks, limits, randomisation, the scripted expert's plan and
+gains) are the spec ``tasks/open_book.toml``; ``OpenBook(spec)`` takes an
+``OpenBookSpec`` in its place.
+
+## Version History
+* v0: first version.
 """
 
 from __future__ import annotations
@@ -40,6 +65,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.poses import BRACE_ROT, THUMB_ROT, flat_hand_q, thumb_hand_q
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import (
     Task,
@@ -47,6 +73,7 @@ from haco_bench.tasks.base import (
     geom_sets_touch,
     robot_geoms,
     robot_normal_forces,
+    uniform,
 )
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
@@ -257,15 +284,14 @@ class OpenBook(Task):
 
     def reset(self, model, pristine, data, rng) -> None:
         r, ph = self.spec.randomization, self.physics
-        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
         blocks = ph.plates[:-1]
-        model.body_mass[blocks] = pristine.body_mass[blocks] * u(r.block_mass_scale)
-        mu = u(r.friction)
+        model.body_mass[blocks] = pristine.body_mass[blocks] * uniform(rng, r.block_mass_scale)
+        mu = uniform(rng, r.friction)
         g = ph.plate_geoms
         model.geom_friction[g, 0] = pristine.geom_friction[g, 0] * mu
         j = model.dof_jntid[ph.plate_v]
-        model.jnt_stiffness[j] = pristine.jnt_stiffness[j] * u(r.spine_stiffness_scale)
-        data.qpos[ph.book_q : ph.book_q + 2] += [u(r.book_x_m), u(r.book_y_m)]
+        model.jnt_stiffness[j] = pristine.jnt_stiffness[j] * uniform(rng, r.spine_stiffness_scale)
+        data.qpos[ph.book_q : ph.book_q + 2] += [uniform(rng, r.book_x_m), uniform(rng, r.book_y_m)]
         mujoco.mj_kinematics(model, data)
         self._start = data.xpos[self.book].copy()
 
@@ -307,9 +333,6 @@ class OpenBook(Task):
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Left: fingers down over the book's far side; right: the thumb 5 cm out from
         the fore-edge."""
-        from haco_bench.expert.motions import BRACE_ROT
-        from haco_bench.expert.paging import THUMB_ROT
-
         b = self.spec.book
         return [
             (np.array([b.x_m - 0.08, b.spine_y_m + 0.2, TABLE_Z + 0.3]), BRACE_ROT),
@@ -317,23 +340,7 @@ class OpenBook(Task):
         ]
 
     def initial_hand_q(self) -> np.ndarray:
-        from haco_bench.expert.paging import flat_hand_q, thumb_hand_q
-
         return np.r_[flat_hand_q(), thumb_hand_q()]
-
-    def plan(self, env):
-        """The scripted, force-blind operator plan (haco_bench.expert.paging)."""
-        from haco_bench.expert.motions import hold_start_grips
-        from haco_bench.expert.paging import hold_open, thumb_turn
-
-        p = self.spec.plan
-        yield from thumb_turn(
-            env, height_m=p.split_height_m, depth_m=p.press_depth_m, turn_deg=p.turn_deg,
-            turn_speed_deg_s=p.turn_speed_deg_s,
-        )  # fmt: skip
-        for _ in range(20):  # the section falls over
-            yield hold_start_grips(env)
-        yield from hold_open(env, depth_m=p.hold_depth_m)
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         ph = self.physics

@@ -1,14 +1,14 @@
 """HACo/SqueezeToothpaste-v0: hold a toothbrush, squeeze a line of paste onto its bristles.
 
+## Description
 The tube lies on a shelf, its nozzle out past the shelf's edge; the right hand's index
 and middle fingertips press its top wall against the shelf, so the squeeze is made by the
 fingertip pads alone (a squeeze in the closed hand loads the middle phalanges, which no
 fingertip sensor sees and the fingertip-force regulation cannot govern). The left hand
 holds the brush bristles up under the nozzle in a power grasp round its handle (the
-barrel grip of `haco_bench.sim.grasp`; placed at reset where the digits touch the handle,
-the servos close a little past that) and passes it under the paste.
+barrel grip of `haco_bench.sim.poses`) and passes it under the paste.
 
-Physics. The tube is a free body: rigid crimped end, shoulder and nozzle, and between them
+The tube is a free body: rigid crimped end, shoulder and nozzle, and between them
 ``sections`` wall sections, each a pair of plates on inward slide joints (DESIGN §11):
 elastic up to ``wall_yield_m`` (joint ``stiffness``), then plastic (``springyield``: the
 wall stays creased where it was pushed), with viscous damping for the paste that has to
@@ -22,12 +22,36 @@ next one's volume, then released at the nozzle (position and velocity set at a c
 step: the one exception to "no teleport" of DESIGN §5). A sphere resting on the brush's
 bristle block counts as paste on the bristles.
 
-Judging. Success: the paste resting on the bristles is within the spec's volume band and
-none is still falling. Failures come from the physics: ``burst`` (the hand's normal force
-on one wall plate, i.e. the paste pressure times the plate's area, over the limit),
-``overflow`` (more paste out of the tube than the spec allows), ``miss`` (more than a
-share of the paste that came out fell past the bristles), ``drop`` (tube or brush falling,
-or away from the hand that held it).
+## Success and Failure
+Success: the paste resting on the bristles is within the spec's volume band
+(``target_ml``) and none is still falling, for ``success_hold_s``. Progress: 0.1 once the
+brush is held + 0.9 × paste on the bristles / the band's lower end. Failures come from
+the physics: ``burst`` (the hand's normal force on one wall plate, i.e. the paste
+pressure times the plate's area, over the limit), ``overflow`` (more paste out of the
+tube than the spec allows), ``miss`` (more than a share of the paste that came out fell
+past the bristles), ``drop`` (tube or brush falling, or away from the hand that held it).
+Success and failure terminate the episode; ``max_episode_steps`` truncates it. The task's
+measures (paste on the bristles, out, fallen and moving, lost volume, plate force, tube
+and brush displacement) are in ``info`` under ``task/``.
+
+## Starting State
+The tube undeformed on its shelf, all paste spheres parked. The left hand holds the brush
+off to the side of the nozzle, in the barrel grip placed at reset where the digits touch
+the handle, the servos closing a little past that; the right hand's fingers point down,
+4 cm over the tube's pressed sections. ``[randomization]`` draws, from the episode seed:
+the wall stiffness, paste damping and tube mass, the wall, handle and bristle friction,
+the tube's place on the shelf, and where along its handle the left hand holds the brush.
+
+## Arguments
+``gym.make("HACo/SqueezeToothpaste-v0", **kwargs)`` passes ``kwargs`` to
+``haco_bench.envs.base.HACoEnv``: ``cameras``, ``image_size``, ``deform_res``,
+``sensor_dropout``, ``render_mode``, ``render_size``. The task's own parameters (tube,
+paste, brush, shelf, limits, randomisation, the scripted expert's plan and gains) are the
+spec ``tasks/squeeze_toothpaste.toml``; ``SqueezeToothpaste(spec)`` takes a
+``SqueezeToothpasteSpec`` in its place.
+
+## Version History
+* v0: first version.
 """
 
 from __future__ import annotations
@@ -38,9 +62,24 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
-from haco_bench.sim.grasp import BARREL_AXIS, BARREL_TOUCH, barrel_grip_q, mirror
-from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces, set_free_pose
+from haco_bench.sim.poses import (
+    BARREL_AXIS,
+    BARREL_TOUCH,
+    FINGERS_DOWN,
+    TUBE_PRESS_POINT,
+    barrel_grip_q,
+    mirror,
+    tube_press_q,
+)
+from haco_bench.sim.robot import EE_POS, TABLE_Z
+from haco_bench.tasks.base import (
+    Task,
+    TaskStatus,
+    robot_geoms,
+    robot_normal_forces,
+    set_free_pose,
+    uniform,
+)
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _PLATE_HALF = 0.003  # half-thickness of a wall plate, m
@@ -384,27 +423,28 @@ class SqueezeToothpaste(Task):
     # ---------------------------------------------------------------------------- reset
     def reset(self, model, pristine, data, rng) -> None:
         r, ph = self.spec.randomization, self.physics
-        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
         walls = self.wall_joints
-        model.jnt_stiffness[walls] = pristine.jnt_stiffness[walls] * u(r.wall_stiffness_scale)
+        model.jnt_stiffness[walls] = pristine.jnt_stiffness[walls] * uniform(
+            rng, r.wall_stiffness_scale
+        )
         dofs = ph.wall_dof.ravel()
-        model.dof_damping[dofs] = pristine.dof_damping[dofs] * u(r.paste_damping_scale)
-        ms = u(r.tube_mass_scale)
+        model.dof_damping[dofs] = pristine.dof_damping[dofs] * uniform(rng, r.paste_damping_scale)
+        ms = uniform(rng, r.tube_mass_scale)
         model.body_mass[self.tube] = pristine.body_mass[self.tube] * ms
         model.body_inertia[self.tube] = pristine.body_inertia[self.tube] * ms
-        mu = u(r.friction)
+        mu = uniform(rng, r.friction)
         for g in (*self.plate_geoms.ravel(), *self.brush_geoms):
             model.geom_friction[g, 0] = pristine.geom_friction[g, 0] * mu
         ph.park(model, data)
         mujoco.mj_kinematics(model, data)
         # the tube on the shelf
-        rest = self._tube_rest() + [u(r.tube_x_m), u(r.tube_y_m), 0.0]
+        rest = self._tube_rest() + [uniform(rng, r.tube_x_m), uniform(rng, r.tube_y_m), 0.0]
         set_free_pose(data, ph.tube_q, rest, TUBE_ON_SHELF)
         data.qpos[ph.wall_q.ravel()] = 0.0
         # the brush in the left hand's barrel grip, bristles up
         data.qpos[self.left_hand_q] = barrel_grip_q(BARREL_TOUCH)
         lp, lr = data.xpos[self.left_palm], data.xmat[self.left_palm].reshape(3, 3)
-        along = BRUSH_IN_PALM[:, 0] * (BRUSH_GRIP_OFFSET + u(r.brush_slide_m))
+        along = BRUSH_IN_PALM[:, 0] * (BRUSH_GRIP_OFFSET + uniform(rng, r.brush_slide_m))
         set_free_pose(data, self.brush_q, lp + lr @ (mirror(BARREL_AXIS, "left") + along),
                       lr @ BRUSH_IN_PALM)  # fmt: skip
         self._reset_state()
@@ -499,10 +539,6 @@ class SqueezeToothpaste(Task):
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Left: the brush held off to the side of the nozzle; right: fingers down, 4 cm
         over the tube's pressed sections."""
-        from haco_bench.expert.motions import FINGERS_DOWN
-        from haco_bench.expert.squeezing import TUBE_PRESS_POINT
-        from haco_bench.sim.robot import EE_POS
-
         press = self._tube_rest() + TUBE_ON_SHELF @ self._press_local()
         right = press + [0.0, 0.0, 0.04] + FINGERS_DOWN @ (np.asarray(EE_POS) - TUBE_PRESS_POINT)
         return [
@@ -513,21 +549,9 @@ class SqueezeToothpaste(Task):
     def initial_hand_q(self) -> np.ndarray:
         """Servo targets at the start: left hand closing a little past where `reset` puts
         its digits (touching the handle); right hand in the tube press pose (`tube_press_q`)."""
-        from haco_bench.expert.squeezing import tube_press_q
-
         return np.r_[
             barrel_grip_q(BARREL_TOUCH + self.spec.plan.brush_grip_squeeze), tube_press_q()
         ]
-
-    def plan(self, env):
-        """The scripted, force-blind operator plan (haco_bench.expert.squeezing)."""
-        from haco_bench.expert.squeezing import squeeze_line
-
-        p = self.spec.plan
-        yield from squeeze_line(
-            env, depth_m=p.press_depth_m, ramp_steps=p.press_ramp_steps,
-            squeeze_steps=p.squeeze_steps, drop_height_m=p.drop_height_m,
-        )  # fmt: skip
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         b = self.bristles

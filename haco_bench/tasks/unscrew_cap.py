@@ -1,15 +1,45 @@
 """HACo/UnscrewCap-v0: stabilise a thin-walled bottle, unscrew its cap, lift the cap off.
 
-Physics. The bottle is a free body of primitives (wall, shoulder, neck). The thread is a
-hidden follower body on the bottle with a hinge and a slide about/along the bottle axis,
-coupled by a joint equality ``slide = pitch / 2π · hinge`` (3 mm per turn); the cap is a
-free body welded to the follower while threaded. When the hinge passes
-``release_turns`` the thread runs out: both equalities are switched off and the cap is a
-free body resting on the neck, held only by contact. Turning comes from fingertip
-friction on the cap's skirt. All failures are read from the physics each control step:
-``crush`` (normal force of the robot on the bottle's wall or on the cap over a limit: a
-thin wall buckles and spills), ``strip`` (axial pull carried by the thread equality over a
-limit), ``drop`` (bottle or cap falling), ``tip`` (bottle axis tilted past a limit).
+## Description
+The left hand braces a thin-walled bottle standing on the table; the right hand unscrews
+its cap by fingertip friction in press-and-turn regrasp cycles and lifts it off. The
+bottle is a free body of primitives (wall, shoulder, neck). The thread is a hidden
+follower body on the bottle with a hinge and a slide about/along the bottle axis, coupled
+by a joint equality ``slide = pitch / 2π · hinge`` (3 mm per turn); the cap is a free
+body welded to the follower while threaded. When the hinge passes ``release_turns`` the
+thread runs out: both equalities are switched off and the cap is a free body resting on
+the neck, held only by contact. Turning comes from fingertip friction on the cap's skirt.
+
+## Success and Failure
+Success: the cap released from its thread, its bottom ``lift_m`` above the neck top,
+touched by the robot, the bottle upright (within ``tip_deg``), for ``success_hold_s``.
+Progress: 0.8 × turns / ``release_turns``, plus 0.2 × the lift once the cap is free. All
+failures are read from the physics each control step: ``crush`` (normal force of the
+robot on the bottle's wall or on the cap over a limit: a thin wall buckles and spills),
+``strip`` (axial pull carried by the thread equality over a limit), ``drop`` (bottle or
+cap falling, the bottle off the table, or the cap fallen below the neck), ``tip`` (bottle
+axis tilted past a limit). Success and failure terminate the episode;
+``max_episode_steps`` truncates it. The task's measures are in ``info`` under ``task/``
+(cap turns and lift, axial pull, wall and cap forces, bottle tilt, released).
+
+## Starting State
+The robot at the task's start pose: the left palm facing the bottle from +y, fingers
+forward (+x), thumb up; the right hand over the cap, fingers pointing down, palm facing
++x, thumb toward -y. The cap starts on its thread, fully tightened. ``[randomization]``
+draws, from the episode seed: the bottle's position (x, y) and yaw, its wall radius and
+mass, the bottle and cap surface friction, and the cap's tightness (extra hinge
+friction).
+
+## Arguments
+``gym.make("HACo/UnscrewCap-v0", **kwargs)`` passes ``kwargs`` to
+``haco_bench.envs.base.HACoEnv``: ``cameras``, ``image_size``, ``deform_res``,
+``sensor_dropout``, ``render_mode``, ``render_size``. The task's own parameters (bottle,
+cap and thread geometry, limits, randomisation, the scripted expert's plan and gains) are
+the spec ``tasks/unscrew_cap.toml``; ``UnscrewCap(spec)`` takes an ``UnscrewCapSpec`` in
+its place.
+
+## Version History
+* v0: first version.
 """
 
 from __future__ import annotations
@@ -21,11 +51,9 @@ import numpy as np
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, robot_normal_forces, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
-MAX_TRIES = 8  # the try-lift plan's tries before it gives up
-TRY_HOLD_STEPS = 8  # a try holds at the top this long before it judges the cap's rise
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
 # Thread and cap weld: near-hard (impedance 0.999+) and fast (2 timesteps). MuJoCo's soft
 # constraints scale with the effective mass, and the follower and cap weigh grams, so
@@ -223,24 +251,27 @@ class UnscrewCap(Task):
     # ---------------------------------------------------------------------------- reset
     def reset(self, model, pristine, data, rng) -> None:
         r = self.spec.randomization
-        u = lambda lohi: float(rng.uniform(*lohi))  # noqa: E731
-        scale = u(r.radius_scale)
+        scale = uniform(rng, r.radius_scale)
         w = self.wall
         model.geom_size[w, 0] = pristine.geom_size[w, 0] * scale
         model.geom_rbound[w] = np.hypot(model.geom_size[w, 0], model.geom_size[w, 1])
         model.geom_aabb[w, 3:5] = model.geom_size[w, 0]
-        ms = u(r.mass_scale)
+        ms = uniform(rng, r.mass_scale)
         model.body_mass[self.bottle] = pristine.body_mass[self.bottle] * ms
         model.body_inertia[self.bottle] = pristine.body_inertia[self.bottle] * ms
-        mu = u(r.friction)
+        mu = uniform(rng, r.friction)
         model.geom_friction[self.object_geoms, 0] = mu
-        model.dof_frictionloss[self.hinge_dof] = self.spec.thread.hinge_friction_nm + u(
-            r.tightness_nm
+        model.dof_frictionloss[self.hinge_dof] = self.spec.thread.hinge_friction_nm + uniform(
+            rng, r.tightness_nm
         )
         pos = np.array(
-            [u(r.bottle_x), u(r.bottle_y), TABLE_Z + self.spec.bottle.half_height_m + 1e-4]
+            [
+                uniform(rng, r.bottle_x),
+                uniform(rng, r.bottle_y),
+                TABLE_Z + self.spec.bottle.half_height_m + 1e-4,
+            ]
         )
-        quat = _yaw_quat(u(r.bottle_yaw))
+        quat = _yaw_quat(uniform(rng, r.bottle_yaw))
         data.qpos[self.bottle_q : self.bottle_q + 7] = np.r_[pos, quat]
         rot = np.zeros(9)
         mujoco.mju_quat2Mat(rot, quat)
@@ -330,104 +361,6 @@ class UnscrewCap(Task):
             (np.array([0.05, 0.30, TABLE_Z + 0.20]), left),
             (np.array([0.15, 0.0, TABLE_Z + 0.34]), right),
         ]
-
-    def plan(self, env):
-        """The scripted, force-blind operator plan: the left fingertips brace the bottle on
-        its wall-top ring; the right hand turns the cap in press-and-turn regrasp cycles
-        until the thread runs out, then lifts it off in a scissor grasp (haco_bench.expert).
-
-        With ``plan.try_lift_turns`` > 0 the lift is tried instead: at the end of every
-        sweep from that many turns on, the fingers close on the skirt (to touching, not
-        through it) and rise ``try_rise_m``. A cap on its thread stays on the bottle while
-        the pads slide up off its skirt, and the hand goes back to turning; a loose cap
-        comes along (judged against the bottle, which a pull may lift a few millimetres)
-        and is lifted off. What decides the next move is then in the fingertips' wrench
-        at that moment, not in how many sweeps came before."""
-        from haco_bench.expert.motions import (
-            bottle_brace,
-            cap_press_turn,
-            cap_scissor_lift,
-            with_left,
-        )
-
-        p = self.spec.plan
-        left = None
-        for left in bottle_brace(env, depth_m=p.brace_depth_m, radius_m=p.brace_radius_m):
-            yield left
-        turn = cap_press_turn(
-            env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
-            stop_turns=p.try_lift_turns,
-        )  # fmt: skip
-        yield from with_left(turn, left)
-        if p.try_lift_turns:
-            yield from self._tries(env, left)
-        elif not self.threaded(env.unwrapped.data):
-            yield from with_left(cap_scissor_lift(env, squeeze_rad=p.squeeze_rad), left)
-
-    def _tries(self, env, left):
-        """The try-lift plan's end (see `plan`), from a sweep's end with the cap
-        ``try_lift_turns`` out: try, and turn one more sweep after each failed try."""
-        from haco_bench.expert.motions import (
-            LIFT_HOLD_STEPS,
-            LIFT_M,
-            LIFT_STEP_M,
-            SCISSOR_GRASP_STEPS,
-            cap_press_turn,
-            cap_scissor_lift,
-            with_left,
-            with_left_one,
-        )
-
-        p, d = self.spec.plan, env.unwrapped.data
-        for _ in range(MAX_TRIES):
-            if self.turns(d) < p.try_lift_turns:  # the sweeps ran out first
-                return
-            a, z0 = None, 0.0
-            grasp = cap_scissor_lift(
-                env, squeeze_rad=0.0, lift_m=p.try_rise_m, hold_steps=TRY_HOLD_STEPS
-            )
-            for k, a in enumerate(grasp):
-                if k == SCISSOR_GRASP_STEPS:  # the fingers have closed: the rise starts
-                    z0 = d.xpos[self.cap][2] - d.xpos[self.bottle][2]
-                yield with_left_one(a, left)
-            if d.xpos[self.cap][2] - d.xpos[self.bottle][2] - z0 > 0.5 * p.try_rise_m:
-                n = round((LIFT_M - p.try_rise_m) / LIFT_STEP_M)  # it came along: lift it off
-                for i in range(n + LIFT_HOLD_STEPS):
-                    a[11] += LIFT_STEP_M if i < n else 0.0
-                    yield with_left_one(a, left)
-                return
-            turn = cap_press_turn(
-                env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
-                resume=True, stop_turns=p.try_lift_turns,
-            )  # fmt: skip
-            yield from with_left(turn, left)
-
-    def takeover_plan(self, env, lift_now: bool = False, in_press: bool = False):
-        """The plan taken up from whatever state another controller (a policy) left: the
-        left fingertips go straight to their brace on the wall-top ring; the right hand
-        rises clear at its current yaw and resumes the press-and-turn cycles from the
-        cap's state (with the thread already out: one free sweep, then the lift), or with
-        ``lift_now`` and the thread out lifts the cap off at once; ``in_press``: the hand
-        is pressing the cap, and the sweep goes on from there (no rise). Used to label a
-        policy's own states (a DAgger-style expert takeover, ``haco_bench.expert.takeover``)."""
-        from haco_bench.expert.motions import (
-            bottle_brace,
-            cap_press_turn,
-            cap_scissor_lift,
-            with_left,
-        )
-
-        p = self.spec.plan
-        *_, left = bottle_brace(env, depth_m=p.brace_depth_m, radius_m=p.brace_radius_m, steps=1)
-        if self.threaded(env.unwrapped.data) or not lift_now:
-            turn = cap_press_turn(
-                env, depth_m=p.press_depth_m, sweep_rad=p.sweep_rad, speed_rad_s=p.speed_rad_s,
-                resume=not in_press, continue_sweep=in_press,
-            )  # fmt: skip
-            yield from with_left(turn, left)
-        if not self.threaded(env.unwrapped.data):
-            lift = cap_scissor_lift(env, squeeze_rad=p.squeeze_rad, track_cap=True)
-            yield from with_left(lift, left)
 
     def privileged_state(self, model, data) -> dict[str, np.ndarray]:
         return {

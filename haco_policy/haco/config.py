@@ -23,12 +23,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from haco_bench.sim import constants as C
+from haco_bench import spaces
 
-ACTION_DIM = 62  # DESIGN §4
-INTENT_DIM = 2 * C.N_HAND  # Δq_ci over both hands' joints (44)
-STATE_DIM = 130
-N_DIGITS = len(C.PAD_GEOMS)  # 10 haptic tokens
+INTENT_DIM = len(spaces.HAND_JOINT_NAMES)  # Δq_ci over both hands' joints (44)
+N_DIGITS = spaces.N_PADS  # 10 haptic tokens
 
 # Paper Table II row -> HacoConfig flag.
 ABLATIONS = {
@@ -72,7 +70,7 @@ class HacoConfig:
     n_heads: int = 4
     mlp_ratio: int = 4
     # vision and language
-    cameras: tuple[str, ...] = C.CAMERAS
+    cameras: tuple[str, ...] = spaces.CAMERAS
     image_size: int = 64  # views are area-resized to this (from 128) before the CNN
     cnn_channels: tuple[int, ...] = (32, 64, 128)  # stride-2 convs; a last one to d_model
     vocab_buckets: int = 1024  # hashed word vocabulary of the instruction embedding
@@ -139,10 +137,10 @@ class HacoConfig:
             raise ValueError(
                 f"execute_steps + rtc_prefix must be <= horizon={self.horizon}, got {self.execute_steps} + {self.rtc_prefix}"
             )
-        unknown = [c for c in self.cameras if c not in C.CAMERAS]
+        unknown = [c for c in self.cameras if c not in spaces.CAMERAS]
         if unknown or len(set(self.cameras)) != len(self.cameras):
             raise ValueError(
-                f"cameras must be distinct names from {list(C.CAMERAS)}, got {list(self.cameras)}"
+                f"cameras must be distinct names from {list(spaces.CAMERAS)}, got {list(self.cameras)}"
             )
         if self.cis_weight < 0:
             raise ValueError(f"cis_weight must be >= 0, got {self.cis_weight}")
@@ -185,7 +183,7 @@ class HacoConfig:
     @property
     def y_dim(self) -> int:
         """Channels of the flow target Y = [A (62); Δq_ci (44)] (62 without CIS)."""
-        return ACTION_DIM + (INTENT_DIM if self.use_cis else 0)
+        return spaces.ACTION_DIM + (INTENT_DIM if self.use_cis else 0)
 
     @property
     def views(self) -> tuple[str, ...]:

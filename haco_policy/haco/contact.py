@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from haco_bench.sim import constants as C
-from haco_policy.haco.inputs import CONTACT_DIM, EE_POS_STATE
+from haco_bench import spaces
+from haco_bench.spaces import EE_POS_STATE
+from haco_policy.haco.inputs import CONTACT_DIM
 
 CONTACT_N = 2.0  # summed pad force of a hand in contact, N
 GAP_STEPS = 3  # a segment survives force dips this long
@@ -41,7 +42,7 @@ MIN_STEPS = 5  # shorter segments (grazes) are not remembered
 SCALE_M = 0.005  # height differences are given in units of 5 mm
 FORCE_N = 2.5  # pad forces in units of 2.5 N
 CLIP = 4.0
-PADS = len(C.DIGITS)  # per hand, C.PAD_GEOMS order: left thumb..pinky, right thumb..pinky
+PADS = len(spaces.DIGITS)  # per hand, spaces.PAD_NAMES order: left thumb..pinky, right thumb..pinky
 HAND_DIM = 3 + 2 * PADS
 EE_Z_STATE = EE_POS_STATE[[2, 5]]  # left, right EE height inside the state
 assert CONTACT_DIM == 2 * HAND_DIM

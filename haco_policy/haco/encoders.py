@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from haco_bench.sim import constants as C
-from haco_policy.haco.config import N_DIGITS, STATE_DIM, HacoConfig
+from haco_bench import spaces
+from haco_policy.haco.config import N_DIGITS, HacoConfig
 from haco_policy.haco.layers import MLP, EncoderBlock, key_bias
 
 WRENCH_DIM = 6
@@ -35,12 +35,12 @@ WRENCH_DIM = 6
 def digit_chains() -> list[list[int]]:
     """Per haptic token (pad order), the indices of its digit's joints among the 44."""
     chains = []
-    for side in C.SIDES:
-        for digit in C.DIGITS:
+    for side in spaces.SIDES:
+        for digit in spaces.DIGITS:
             chains.append(
                 [
-                    C.HAND_JOINT_NAMES.index(f"{side}_{j}")
-                    for j in C.HAND_JOINTS
+                    spaces.HAND_JOINT_NAMES.index(f"{side}_{j}")
+                    for j in spaces.HAND_JOINTS
                     if j.startswith(digit)
                 ]
             )
@@ -114,8 +114,8 @@ class HapticEncoder(nn.Module):
         )
         if config.no_coupled_encoding:
             self.torque_chain = None
-            self.torque_hand = MLP(config.history * C.N_HAND, d) if config.use_torque else None
-            n_tokens = N_DIGITS + (len(C.SIDES) if config.use_torque else 0)
+            self.torque_hand = MLP(config.history * spaces.N_HAND, d) if config.use_torque else None
+            n_tokens = N_DIGITS + (len(spaces.SIDES) if config.use_torque else 0)
             self.fuse = None
         else:
             self.torque_chain = TorqueChainEncoder(config.history, d) if config.use_torque else None
@@ -126,14 +126,14 @@ class HapticEncoder(nn.Module):
         self.n_tokens = n_tokens
         # identity embeddings: hand and digit per token (paper's e^hand, e^digit); the
         # uncoupled variant's per-hand torque tokens get their own digit slot (index 5).
-        hand = [i // len(C.DIGITS) for i in range(N_DIGITS)] + list(range(n_tokens - N_DIGITS))
-        digit = [i % len(C.DIGITS) for i in range(N_DIGITS)] + [len(C.DIGITS)] * (
+        hand = [i // len(spaces.DIGITS) for i in range(N_DIGITS)] + list(range(n_tokens - N_DIGITS))
+        digit = [i % len(spaces.DIGITS) for i in range(N_DIGITS)] + [len(spaces.DIGITS)] * (
             n_tokens - N_DIGITS
         )
         self.register_buffer("hand_id", torch.tensor(hand), persistent=False)
         self.register_buffer("digit_id", torch.tensor(digit), persistent=False)
-        self.hand_emb = nn.Embedding(len(C.SIDES), d)
-        self.digit_emb = nn.Embedding(len(C.DIGITS) + 1, d)
+        self.hand_emb = nn.Embedding(len(spaces.SIDES), d)
+        self.digit_emb = nn.Embedding(len(spaces.DIGITS) + 1, d)
         self.context = nn.ModuleList(
             EncoderBlock(d, config.n_heads) for _ in range(config.haptic_layers)
         )
@@ -167,8 +167,10 @@ class HapticEncoder(nn.Module):
                 )
                 valid_list.append(torch.zeros_like(m_tac, dtype=torch.bool))
             if self.torque_hand is not None:
-                t = batch["torque"].view(len(m_tau), self.cfg.history, len(C.SIDES), C.N_HAND)
-                m = m_tau.view(len(m_tau), 1, len(C.SIDES), C.N_HAND)
+                t = batch["torque"].view(
+                    len(m_tau), self.cfg.history, len(spaces.SIDES), spaces.N_HAND
+                )
+                m = m_tau.view(len(m_tau), 1, len(spaces.SIDES), spaces.N_HAND)
                 per_hand = (t * m).permute(0, 2, 1, 3).flatten(2)  # (B, 2, L * 22)
                 valid_hand = m[:, 0].amax(dim=-1) > 0
                 tokens_list.append(self.torque_hand(per_hand) * valid_hand[..., None])
@@ -225,7 +227,7 @@ class InstructionEncoder(nn.Module):
 class StateEncoder(nn.Module):
     def __init__(self, dim: int) -> None:
         super().__init__()
-        self.net = MLP(STATE_DIM, dim)
+        self.net = MLP(spaces.STATE_DIM, dim)
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """Normalised state (B, 130) -> one token (B, 1, dim)."""

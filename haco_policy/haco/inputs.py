@@ -18,8 +18,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from haco_bench.control.actions import SLICES
-from haco_bench.sim import constants as C
+from haco_bench.spaces import EE_POS_STATE, HAND_ACTION, HAND_Q_STATE
 from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.normalize import Normalizer
 
@@ -32,16 +31,8 @@ OBS_KEYS = {
     "mask_tactile": "masks/tactile",
     "mask_torque": "masks/torque",
 }
-# Hand joints inside state q (left arm 6, left hand 22, right arm 6, right hand 22) and
-# inside the action (left hand q, right hand q): Δq_ci = action[HAND_ACTION] - q[HAND_Q].
-HAND_Q = np.r_[C.N_ARM : C.N_ARM + C.N_HAND, 2 * C.N_ARM + C.N_HAND : 2 * (C.N_ARM + C.N_HAND)]
-HAND_ACTION = slice(SLICES["left_hand_q"].start, SLICES["right_hand_q"].stop)
-# EE position targets inside the action and the observed EE positions inside the state
-# (after q and qdot: left pos, left rot6d, right pos, right rot6d); ``relative_arm``
-# configs learn ARM_POS relative to state[EE_POS_STATE] at the chunk's start.
-ARM_POS = np.r_[SLICES["left_ee_pos"], SLICES["right_ee_pos"]]
-_EE = 4 * C.N_ARM + 4 * C.N_HAND  # q (56) + qdot (56)
-EE_POS_STATE = np.r_[_EE : _EE + 3, _EE + 9 : _EE + 12]
+# ``relative_arm`` configs learn the EE position targets (ARM_POS, inside the action)
+# relative to the observed EE positions (state[EE_POS_STATE]) at the chunk's start.
 MAX_WORDS = 32
 MEMORY_DIM = len(EE_POS_STATE)  # features per memory sample: both EE positions (normalised)
 CONTACT_DIM = 26  # contact-memory features (haco_policy.haco.contact), 13 per hand
@@ -55,7 +46,7 @@ def compliant_intent(action: np.ndarray, state_next: np.ndarray) -> np.ndarray:
     ``observation.state_next``, DESIGN §6): under sustained contact this offset is what
     the servo holds against the object, i.e. the force-regulating part of the command.
     """
-    return action[..., HAND_ACTION] - state_next[..., HAND_Q]
+    return action[..., HAND_ACTION] - state_next[..., HAND_Q_STATE]
 
 
 def instruction_ids(text: str, buckets: int, max_words: int = MAX_WORDS) -> np.ndarray:

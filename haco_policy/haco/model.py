@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from haco_bench.spaces import ACTION_DIM
 from haco_policy.haco import flow, rtc
 from haco_policy.haco.cgm import ComplianceGatedModulation, HapticContext
-from haco_policy.haco.config import ACTION_DIM, HacoConfig
+from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.dit import ActionExpert
 from haco_policy.haco.encoders import HapticEncoder, InstructionEncoder, StateEncoder, VisionEncoder
 from haco_policy.haco.inputs import memory_dim

@@ -42,11 +42,10 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from haco_policy.haco.config import ACTION_DIM, HacoConfig
+from haco_bench.spaces import ACTION_DIM, ARM_POS, EE_POS_STATE
+from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.contact import ContactMemory
 from haco_policy.haco.inputs import (
-    ARM_POS,
-    EE_POS_STATE,
     memory_features,
     normalize_state,
     observation_inputs,

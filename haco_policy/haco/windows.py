@@ -30,13 +30,11 @@ from tqdm import tqdm
 
 from haco_bench.data import Dataset, DatasetUnion, feature_key
 from haco_bench.data.features import EXECUTED_KEY
+from haco_bench.spaces import ARM_POS, EE_POS_STATE, HAND_ACTION
 from haco_policy.haco.config import INTENT_DIM, HacoConfig
 from haco_policy.haco.contact import contact_features
 from haco_policy.haco.inputs import (
-    ARM_POS,
     CONTACT_DIM,
-    EE_POS_STATE,
-    HAND_ACTION,
     OBS_KEYS,
     compliant_intent,
     instruction_ids,

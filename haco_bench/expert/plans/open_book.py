@@ -18,30 +18,10 @@ from collections.abc import Iterator
 import numpy as np
 
 from haco_bench.control import mat_to_rot6d
-from haco_bench.expert.motions import BRACE_ROT, FINGERS_DOWN, hold_start_grips
+from haco_bench.expert.motions import hold_start_grips
 from haco_bench.sim import constants as C
-
-# Right hand reaching the fore-edge with the thumb: fingers curled into a fist, thumb
-# out (CMC flexed and abducted, MCP and IP bent so the pad, not the proximal phalanx,
-# leads), the hand FINGERS_DOWN turned 60° about x so the fist rides high over the book.
-_A = np.radians(60.0)
-THUMB_ROT = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(_A), -np.sin(_A)],
-                      [0.0, np.sin(_A), np.cos(_A)]]) @ FINGERS_DOWN  # fmt: skip
-
-
-def thumb_hand_q() -> np.ndarray:
-    """(22,) right hand: a tight fist with the thumb out (see THUMB_ROT)."""
-    q = np.zeros(22)
-    q[:5] = 0.6, 0.3, 0.6, 0.0, 0.6
-    for mcp, pip, dip in ((5, 7, 8), (9, 11, 12), (13, 15, 16), (18, 20, 21)):
-        q[mcp], q[pip], q[dip] = 1.57, 1.74, 1.39
-    return q
-
-
-def flat_hand_q() -> np.ndarray:
-    """(22,) left hand: every digit straight (the finger pads in one plane, the thumb in
-    the palm's plane, clear of what is under the fingers)."""
-    return np.zeros(22)
+from haco_bench.sim.poses import BRACE_ROT
+from haco_bench.spaces import LEFT_EE_POS, LEFT_EE_ROT6D, RIGHT_EE_POS
 
 
 def pad_front(env) -> np.ndarray:
@@ -73,7 +53,6 @@ def thumb_turn(
     task, d = base.task, base.data
     ph, b = task.physics, task.spec.book
     a = hold_start_grips(env)
-    ee = base._ee_sites[1]
     dt = base.dt
     book = d.xpos[ph.book].copy()
     x = book[0] - 0.03  # nearer the robot than the book's middle
@@ -82,10 +61,10 @@ def thumb_turn(
     axis_yz = np.array([book[1], book[2] + ph.axis_height()])
 
     def move(n: int, pad_target: np.ndarray) -> Iterator[np.ndarray]:
-        p0 = a[9:12].copy()
-        goal = pad_target + (d.site_xpos[ee] - pad_front(env))
+        p0 = a[RIGHT_EE_POS].copy()
+        goal = pad_target + (base.ee_pos("right") - pad_front(env))
         for i in range(1, n + 1):
-            a[9:12] = p0 + (goal - p0) * i / n
+            a[RIGHT_EE_POS] = p0 + (goal - p0) * i / n
             yield a.copy()
 
     yield from move(approach_steps, np.array([x, edge_y - 0.015, z]))
@@ -98,7 +77,7 @@ def thumb_turn(
     step = np.radians(turn_speed_deg_s) * dt
     for i in range(1, int(np.ceil(np.radians(turn_deg) / step)) + 1):
         target = np.r_[x, _turn(axis_yz, pressed[1:], step * i)]
-        a[9:12] = target + (d.site_xpos[ee] - pad_front(env))
+        a[RIGHT_EE_POS] = target + (base.ee_pos("right") - pad_front(env))
         yield a.copy()
     # back off toward the fore-edge side and up, out of the section's way
     yield from move(15, pad_front(env) + [0.0, -0.05, 0.03])
@@ -113,7 +92,7 @@ def hold_open(env, *, depth_m: float, steps: int = 30) -> Iterator[np.ndarray]:
     task, d, m = base.task, base.data, base.model
     ph, b = task.physics, task.spec.book
     a = hold_start_grips(env)
-    a[3:9] = mat_to_rot6d(BRACE_ROT)
+    a[LEFT_EE_ROT6D] = mat_to_rot6d(BRACE_ROT)
     book = d.xpos[ph.book]
     point = np.array([book[0], book[1] + b.width_m / 3, ph.turned_top(m, d)])
     sites = [m.site(f"left_{f}_pad_site").id for f in ("index", "middle")]
@@ -125,12 +104,25 @@ def hold_open(env, *, depth_m: float, steps: int = 30) -> Iterator[np.ndarray]:
         )
 
     def move(n: int, target: np.ndarray) -> Iterator[np.ndarray]:
-        p0 = a[0:3].copy()
+        p0 = a[LEFT_EE_POS].copy()
         for i in range(1, n + 1):
-            goal = target + (d.site_xpos[base._ee_sites[0]] - pads())
-            a[0:3] = p0 + (goal - p0) * i / n
+            goal = target + (base.ee_pos("left") - pads())
+            a[LEFT_EE_POS] = p0 + (goal - p0) * i / n
             yield a.copy()
 
     yield from move(steps, point + [0.0, 0.02, 0.04])
     yield from move(steps // 2, point + [0.0, 0.0, 0.01])
     yield from move(steps // 2, point - [0.0, 0.0, depth_m])
+
+
+def plan(env):
+    """The scripted, force-blind operator plan (see `thumb_turn` and `hold_open`)."""
+    task = env.unwrapped.task
+    p = task.spec.plan
+    yield from thumb_turn(
+        env, height_m=p.split_height_m, depth_m=p.press_depth_m, turn_deg=p.turn_deg,
+        turn_speed_deg_s=p.turn_speed_deg_s,
+    )  # fmt: skip
+    for _ in range(20):  # the section falls over
+        yield hold_start_grips(env)
+    yield from hold_open(env, depth_m=p.hold_depth_m)

@@ -38,9 +38,9 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from haco_bench.cli import _inference_overrides  # noqa: E402
-from haco_bench.eval.episode import policy_kwargs, seed_globals  # noqa: E402
-from haco_bench.expert.motions import hand_yaw  # noqa: E402
-from haco_bench.expert.recorder import TIMEOUT, make_env  # noqa: E402
+from haco_bench.expert.plans.unscrew_cap import hand_yaw  # noqa: E402
+from haco_bench.policies import policy_kwargs, seed_globals  # noqa: E402
+from haco_bench.registration import TIMEOUT, make_env  # noqa: E402
 from haco_bench.sim import constants as C  # noqa: E402
 from haco_bench.tasks.unscrew_cap import yaw_rad  # noqa: E402
 from haco_policy import load_policy  # noqa: E402
@@ -95,7 +95,7 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
         if release is None and not threaded:
             release = t
         row = (
-            t, threaded, task.turns(d), hand_yaw(env), d.site_xpos[base._ee_sites[1]][2],
+            t, threaded, task.turns(d), hand_yaw(env), base.ee_pos("right")[2],
             1000 * np.hypot(*(mid[:2] - cap[:2])), 1000 * (mid[2] - cap[2]),
             force[R_INDEX], force[R_MIDDLE], action[AA_INDEX], action[AA_MIDDLE],
         )  # fmt: skip

@@ -15,20 +15,10 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from haco_bench.expert.motions import FINGERS_DOWN, hold_start_grips, press_hand_q
+from haco_bench.expert.motions import hold_start_grips
+from haco_bench.sim.poses import FINGERS_DOWN, TUBE_PRESS_POINT
 from haco_bench.sim.robot import EE_POS
-
-# Right hand pressing the tube: index and middle straight (a tip load along the finger
-# bends no joint, so the pads, not the middle phalanges, carry it), ring and pinky curled,
-# thumb tucked; TUBE_PRESS_POINT: the palm-frame point between the two pads' lowest points.
-TUBE_PRESS_POINT = np.array([0.003, 0.02, 0.204])
-
-
-def tube_press_q() -> np.ndarray:
-    """(22,) right hand for pressing the tube (`press_hand_q` with straight distal joints)."""
-    q = press_hand_q()
-    q[[8, 12]] = 0.0
-    return q
+from haco_bench.spaces import LEFT_EE_POS, RIGHT_EE_POS
 
 
 def squeeze_line(
@@ -42,7 +32,6 @@ def squeeze_line(
     base = env.unwrapped
     task, d, m = base.task, base.data, base.model
     a = hold_start_grips(env)
-    left_ee = base._ee_sites[0]
     b = task.bristles
     half = m.geom_size[b]
     finger_offset = FINGERS_DOWN @ (np.asarray(EE_POS) - TUBE_PRESS_POINT)
@@ -58,19 +47,19 @@ def squeeze_line(
         rot = d.geom_xmat[b].reshape(3, 3)
         x = (2 * f - 1) * (half[0] - margin_m)
         point = d.geom_xpos[b] + rot @ [x, 0.0, half[2]]
-        return d.site_xpos[left_ee] + landing() - point
+        return base.ee_pos("left") + landing() - point
 
     def fingers_ee(h: float) -> np.ndarray:
         return task.press_point(d) + [0.0, 0.0, h] + finger_offset
 
     def move(n: int, left=None, right=None) -> Iterator[np.ndarray]:
-        p0, r0 = a[0:3].copy(), a[9:12].copy()
+        p0, r0 = a[LEFT_EE_POS].copy(), a[RIGHT_EE_POS].copy()
         for i in range(1, n + 1):
             f = i / n
             if left is not None:
-                a[0:3] = p0 + (left - p0) * f
+                a[LEFT_EE_POS] = p0 + (left - p0) * f
             if right is not None:
-                a[9:12] = r0 + (right - r0) * f
+                a[RIGHT_EE_POS] = r0 + (right - r0) * f
             yield a.copy()
 
     yield from move(settle_steps)
@@ -82,8 +71,18 @@ def squeeze_line(
     for i in range(1, squeeze_steps + 1):
         # the bristles pass under the nozzle once the press is on (paste comes out then)
         f = np.clip((i - ramp_steps) / max(squeeze_steps - ramp_steps, 1), 0.0, 1.0)
-        a[0:3] = start + (end - start) * f
-        a[9:12] = top - [0.0, 0.0, depth_m * min(i / ramp_steps, 1.0)]
+        a[LEFT_EE_POS] = start + (end - start) * f
+        a[RIGHT_EE_POS] = top - [0.0, 0.0, depth_m * min(i / ramp_steps, 1.0)]
         yield a.copy()
     yield from move(ramp_steps, right=top + [0.0, 0.0, 0.03])
     yield from move(settle_steps)
+
+
+def plan(env):
+    """The scripted, force-blind operator plan (`squeeze_line`)."""
+    task = env.unwrapped.task
+    p = task.spec.plan
+    yield from squeeze_line(
+        env, depth_m=p.press_depth_m, ramp_steps=p.press_ramp_steps,
+        squeeze_steps=p.squeeze_steps, drop_height_m=p.drop_height_m,
+    )  # fmt: skip

@@ -17,6 +17,8 @@ from collections.abc import Iterator
 import numpy as np
 
 from haco_bench.expert.motions import fingertip_brace, hold_action
+from haco_bench.spaces import ARM_SLICES, HAND_SLICES, LEFT_HAND_Q, RIGHT_EE_POS, RIGHT_HAND_Q
+from haco_bench.tasks.draw_balloon import plane_to_sphere, template_strokes
 
 
 def balloon_brace(
@@ -29,7 +31,7 @@ def balloon_brace(
     base = env.unwrapped
     task, d = base.task, base.data
     a = hold_action(env)
-    a[40:62] = task.initial_hand_q()[22:]
+    a[RIGHT_HAND_Q] = task.initial_hand_q()[HAND_SLICES["right"]]
     radius = float(base.model.geom_size[task.skin, 0])
     phi = np.radians(polar_deg)
     skin = d.xpos[task.balloon] + radius * np.array([0.0, np.sin(phi), np.cos(phi)])
@@ -58,26 +60,24 @@ def draw_strokes(
     the stroke's start, go down to ``depth_m`` under the skin, run along the stroke at
     ``speed_m_s`` keeping that depth, lift by ``hover_m``. ``left``: the left arm and
     hand commands to keep (e.g. the cup); default: hold."""
-    from haco_bench.tasks.draw_balloon import plane_to_sphere
 
     base = env.unwrapped
     task, d = base.task, base.data
     a = hold_action(env)
     if left is not None:
-        a[0:9], a[18:40] = left[0:9], left[18:40]
-    a[40:62] = task.initial_hand_q()[22:]  # keep squeezing the marker
-    ee_site = base._ee_sites[1]
+        a[ARM_SLICES["left"]], a[LEFT_HAND_Q] = left[ARM_SLICES["left"]], left[LEFT_HAND_Q]
+    a[RIGHT_HAND_Q] = task.initial_hand_q()[HAND_SLICES["right"]]  # keep squeezing the marker
     step = speed_m_s * base.dt
 
     def tip_to_ee(tip_target: np.ndarray) -> np.ndarray:
         # the grasp's current offset of the EE from the tip (world), applied to the target
-        return tip_target + (d.site_xpos[ee_site] - d.site_xpos[task.tip_site])
+        return tip_target + (base.ee_pos("right") - d.site_xpos[task.tip_site])
 
     def move(n: int, tip_target: np.ndarray) -> Iterator[np.ndarray]:
-        p0 = a[9:12].copy()
+        p0 = a[RIGHT_EE_POS].copy()
         goal = tip_to_ee(tip_target)
         for i in range(1, n + 1):
-            a[9:12] = p0 + (goal - p0) * i / n
+            a[RIGHT_EE_POS] = p0 + (goal - p0) * i / n
             yield a.copy()
 
     def world(local: np.ndarray) -> np.ndarray:
@@ -103,7 +103,20 @@ def draw_strokes(
         yield from move(dwell_steps * 2, world(skin[0]) + down)
         yield from move(dwell_steps, world(skin[0]) + down)
         for p in skin[1:]:
-            a[9:12] = tip_to_ee(world(p) + down)
+            a[RIGHT_EE_POS] = tip_to_ee(world(p) + down)
             yield a.copy()
         yield from move(dwell_steps, world(skin[-1]) + down)
         yield from move(dwell_steps, world(skin[-1] * lift))
+
+
+def plan(env):
+    """The scripted, force-blind operator plan: the left fingertips press the balloon
+    onto its stand; the right hand draws the smiley's strokes with the marker tip pressed
+    through the skin."""
+    task = env.unwrapped.task
+    p = task.spec.plan
+    left = None
+    for left in balloon_brace(env, polar_deg=p.brace_polar_deg, depth_m=p.brace_depth_m):
+        yield left
+    strokes = template_strokes(task.spec.template, step_m=0.002)
+    yield from draw_strokes(env, strokes, depth_m=p.press_depth_m, speed_m_s=p.speed_m_s, left=left)

@@ -2,7 +2,7 @@
 
 ``record_episode(task, seed, mode, cameras, image_size, max_steps)`` builds a fresh env
 with ``gymnasium.make`` (so an episode never depends on the episodes a worker ran before
-it), resets it with ``seed``, binds the expert (``haco_policy.load_policy(mode, env=env)``)
+it), resets it with ``seed``, binds the expert (``haco_bench.policies.load_policy(mode, env=env)``)
 and rolls out until the episode terminates or is truncated. Each frame holds the
 observation the command was computed from, ``action`` (the command executed: compliant in
 ``expert`` mode, nominal in ``expert-nominal`` mode), ``action.nominal`` (the operator's
@@ -25,11 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from haco_bench.control.actions import ACTION_DIM, SLICES, action_bounds, clip_action
-from haco_bench.sim import constants as C
+from haco_bench.control.actions import action_bounds, clip_action
+from haco_bench.policies import load_policy
+from haco_bench.registration import TIMEOUT, make_env
+from haco_bench.spaces import ACTION_DIM, ACTION_SLICES, CAMERAS, SIDES
 
 MODES = ("expert", "expert-nominal")
-TIMEOUT = "timeout"  # failure label of an episode truncated before it succeeded
 
 
 NOISE_CORR = 0.9  # AR(1) coefficient per control step: a 0.5 s correlation time at 20 Hz
@@ -53,9 +54,9 @@ class ActionNoise:
     def __init__(self, arm_m: float, hand_rad: float, seed: int) -> None:
         self.check(arm_m, hand_rad)
         self.sigma = np.zeros(ACTION_DIM)
-        for side in C.SIDES:
-            self.sigma[SLICES[f"{side}_ee_pos"]] = arm_m
-            self.sigma[SLICES[f"{side}_hand_q"]] = hand_rad
+        for side in SIDES:
+            self.sigma[ACTION_SLICES[f"{side}_ee_pos"]] = arm_m
+            self.sigma[ACTION_SLICES[f"{side}_hand_q"]] = hand_rad
         self.rng = np.random.default_rng([int(seed), NOISE_STREAM])
         self.state = self.sigma * self.rng.standard_normal(ACTION_DIM)
         self.low, self.high = action_bounds()
@@ -67,43 +68,11 @@ class ActionNoise:
         return out
 
 
-def env_id_of(task_name: str) -> str:
-    """Gymnasium id of a registered task name (``unscrew_cap`` -> ``HACo/UnscrewCap-v0``)."""
-    from haco_bench.errors import UnknownTask
-    from haco_bench.registration import registered_tasks
-
-    tasks = registered_tasks()
-    for env_id, info in tasks.items():
-        if info["task"] == task_name:
-            return env_id
-    names = sorted(info["task"] for info in tasks.values())
-    raise UnknownTask(f"unknown task name {task_name!r}; registered: {names}")
-
-
-def make_env(
-    task_name: str,
-    cameras: Sequence[str] = C.CAMERAS,
-    image_size: int = 128,
-    max_steps: int | None = None,
-    **kwargs: Any,
-):
-    """The task's registered env (TimeLimit included), with ``max_steps`` overriding the
-    spec's ``max_episode_steps`` when given; ``kwargs`` go to the env (e.g. render_mode)."""
-    import gymnasium as gym
-
-    import haco_bench  # noqa: F401  (registers HACo/*)
-
-    kwargs |= {"cameras": tuple(cameras), "image_size": int(image_size)}
-    if max_steps is not None:
-        kwargs["max_episode_steps"] = int(max_steps)
-    return gym.make(env_id_of(task_name), **kwargs)
-
-
 def record_episode(
     task_name: str,
     seed: int,
     mode: str = "expert",
-    cameras: Sequence[str] = C.CAMERAS,
+    cameras: Sequence[str] = CAMERAS,
     image_size: int = 128,
     max_steps: int | None = None,
     noise: Sequence[float] | None = None,
@@ -115,8 +84,6 @@ def record_episode(
     env's failure reason, ``"timeout"`` when the episode was truncated without success,
     and None on success. ``noise`` is ``(arm_m, hand_rad)`` of :class:`ActionNoise`, or None.
     """
-    from haco_policy import load_policy
-
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     t0 = time.perf_counter()

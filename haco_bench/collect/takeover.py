@@ -6,7 +6,7 @@ does so after the thread runs out: its own free sweeps of the loose cap do not l
 the expert's, and it keeps turning instead of lifting. ``record_takeover`` collects the
 missing labels: the policy (a checkpoint or any ``load_policy`` spec) runs from the reset
 until a *takeover step*, then the compliant expert continues from that very state with
-the task's ``takeover_plan`` (it resumes from any state) and only the expert's steps are
+the task plan's ``takeover_plan`` (it resumes from any state) and only the expert's steps are
 recorded, as ordinary dataset frames. Intervention data of this kind is what HG-DAgger
 (Kelly et al., ICRA 2019) collects from a human.
 
@@ -27,12 +27,6 @@ is the ``hand``'s fingertip forces summing to at least ``press_n`` for at least
 expert finishes the sweep before the lift. An attempt whose policy part ends the episode
 (a failure, or a success) records nothing. The expert gets ``extra_steps`` beyond the
 spec's limit to finish.
-
-Why the press rule: labelling the policy's states right after the thread runs out with
-"lift now" (an earlier version: a random 0–200 step delay) taught the policy to lift
-from threaded states that look the same, early in the episode (11 strips in 50
-validation episodes, against 1). The end of a press that began free carries the cue the
-expert's demonstrations give: the index pad slack while the hand turns a loose cap.
 """
 
 from __future__ import annotations
@@ -44,8 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from haco_bench.expert.recorder import TIMEOUT, make_env, record_steps
-from haco_bench.sim import constants as C
+from haco_bench.collect.episode import record_steps
+from haco_bench.policies import CompliantExpert, load_policy, policy_kwargs, seed_globals
+from haco_bench.registration import TIMEOUT, make_env
+from haco_bench.spaces import CAMERAS, SIDES
+from haco_bench.tasks import task_class
 
 TAKEOVER_STREAM = 0x7A4E  # second word of the takeover rule's seed (the first: the episode seed)
 
@@ -74,7 +71,7 @@ class TakeoverRule:
         if not (0 <= self.after_max and 1 <= lo <= hi and self.extra_steps >= 1):
             raise ValueError(f"takeover step counts out of range: {self}")
         if (
-            self.hand not in C.SIDES
+            self.hand not in SIDES
             or not self.press_n > 0
             or self.release_steps < 1
             or self.min_press_steps < 1
@@ -95,7 +92,7 @@ class _PressWatch:
 
     def __init__(self, rule: TakeoverRule) -> None:
         self.rule = rule
-        self.pads = slice(0, 5) if rule.hand == C.SIDES[0] else slice(5, 10)
+        self.pads = slice(0, 5) if rule.hand == SIDES[0] else slice(5, 10)
         self.pressing, self.below, self.began_after, self.steps = False, 0, False, 0
 
     def update(self, fingertip_force: np.ndarray, after_milestone: bool) -> bool:
@@ -125,7 +122,7 @@ def record_takeover(
     task_name: str,
     seed: int,
     mode: str = "expert",
-    cameras: Sequence[str] = C.CAMERAS,
+    cameras: Sequence[str] = CAMERAS,
     image_size: int = 128,
     max_steps: int | None = None,
     noise: Sequence[float] | None = None,
@@ -133,17 +130,12 @@ def record_takeover(
     rule: TakeoverRule = TakeoverRule(),
 ) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
     """Roll out ``policy`` until the takeover step, then the expert; returns ``(frames,
-    meta)`` as :func:`~haco_bench.expert.recorder.record_episode` does, with the expert's
+    meta)`` as :func:`~haco_bench.collect.episode.record_episode` does, with the expert's
     frames only. ``meta`` also holds ``takeover_step`` (None when the policy's part
     ended the episode), ``released_at`` (the step the milestone was reached, or None) and
     ``lift_now`` (the takeover came at the end of a press after the milestone).
     ``mode`` must be ``"expert"`` and ``noise`` None: the takeover labels are the
     compliant expert's, undisturbed."""
-    from haco_bench.eval.episode import policy_kwargs, seed_globals
-    from haco_bench.tasks import task_class
-    from haco_policy import load_policy
-    from haco_policy.api import CompliantExpert
-
     if mode != "expert" or noise is not None:
         raise ValueError("an expert takeover records the compliant expert without action noise")
     if not policy:

@@ -28,7 +28,7 @@ import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
 import numpy as np  # noqa: E402
 
 from haco_bench.eval.schema import load_result  # noqa: E402
-from haco_bench.expert.recorder import make_env  # noqa: E402
+from haco_bench.registration import make_env  # noqa: E402
 from haco_bench.tasks.unscrew_cap import yaw_rad  # noqa: E402
 
 ENV_ID = "HACo/UnscrewCap-v0"

@@ -10,7 +10,7 @@ the same (byte for byte, except the provenance in ``info.json``) whatever the nu
 worker processes.
 
 Parallelism. ``workers`` spawned processes (:mod:`haco_bench.parallel`) record episodes
-(:func:`haco_bench.expert.recorder.record_episode`); the parent writes them with
+(:func:`haco_bench.collect.episode.record_episode`); the parent writes them with
 :class:`~haco_bench.data.DatasetWriter` strictly in attempt order, buffering at most
 ``2 * workers`` attempts that finished ahead of an earlier one. Workers run single-threaded
 BLAS/OpenMP unless the caller set those variables, and exit on their own when the parent dies.
@@ -43,19 +43,15 @@ from pathlib import Path
 from typing import Any
 
 from haco_bench import provenance as _provenance
+from haco_bench import registration
+from haco_bench.collect.episode import MODES, NOISE_CORR, ActionNoise, record_episode
+from haco_bench.collect.takeover import TakeoverRule, record_takeover
 from haco_bench.data import layout
 from haco_bench.errors import CorruptDataset, HacoError, require_int
-from haco_bench.expert.recorder import (
-    MODES,
-    NOISE_CORR,
-    TIMEOUT,
-    ActionNoise,
-    env_id_of,
-    record_episode,
-)
-from haco_bench.expert.takeover import TakeoverRule, record_takeover
+from haco_bench.expert.plans import plan_module
 from haco_bench.parallel import in_order
-from haco_bench.sim import constants as C
+from haco_bench.policies import checkpoint_config
+from haco_bench.spaces import CAMERAS
 
 ROBOT_TYPE = "haco_bimanual"
 STATE_PATH = "meta/collect_state.json"
@@ -200,14 +196,14 @@ def _reconcile(root: Path, attempts: list[dict[str, Any]], written: dict[int, in
 
 def _check_takeover(policy: str, env, mode: str, noise, rule: TakeoverRule) -> dict[str, Any]:
     """The ``takeover`` entry of the collect config; CollectError if it cannot run."""
-    from haco_policy.api import checkpoint_config
-
     if mode != "expert" or noise is not None:
         raise CollectError(
             "--takeover records the compliant expert: use --mode expert, no --action-noise"
         )
-    if not hasattr(env.task, "takeover_plan"):
-        raise CollectError(f"task {env.task.name!r} has no takeover plan (Task.takeover_plan)")
+    if getattr(plan_module(env.task.name), "takeover_plan", None) is None:
+        raise CollectError(
+            f"task {env.task.name!r} has no takeover plan (its plan module's takeover_plan)"
+        )
     try:
         sha = checkpoint_config(policy).get("weights_sha256")
     except HacoError as err:
@@ -265,15 +261,15 @@ def collect(
     ``task`` is a task name or id (``unscrew_cap``, ``UnscrewCap-v0``); ``images=False`` records no
     camera; ``max_steps`` caps the episode length (default: the spec's
     ``max_episode_steps``); ``noise=(arm_m, hand_rad)`` disturbs the executed commands
-    DART-style (:class:`~haco_bench.expert.recorder.ActionNoise`; the frames keep the
+    DART-style (:class:`~haco_bench.collect.episode.ActionNoise`; the frames keep the
     expert's own command as ``action``). ``takeover``: a checkpoint directory that drives
-    each attempt until the expert takes over (:mod:`haco_bench.expert.takeover`; only the
+    each attempt until the expert takes over (:mod:`haco_bench.collect.takeover`; only the
     expert's steps are recorded) under ``takeover_rule`` (default ``TakeoverRule()``).
     ``seed_start``: attempt i's seed is ``seed_start + i`` (default the spec's
     ``collect_seed_start``), e.g. to add episodes of new seeds in a second dataset; the
     range may not touch the task's eval seeds.
     ``recorder`` must be a picklable top-level function with
-    :func:`~haco_bench.expert.recorder.record_episode`'s signature (a test hook; with
+    :func:`~haco_bench.collect.episode.record_episode`'s signature (a test hook; with
     ``takeover`` it also gets the policy).
     """
     from tqdm import tqdm
@@ -305,12 +301,10 @@ def collect(
             raise CollectError(
                 f"--action-noise must be two finite numbers >= 0 (ARM_M HAND_RAD): {err}"
             ) from None
-    from haco_bench.cli import _resolve_task
-
-    task = _resolve_task(task)
-    env_id = env_id_of(task)
+    task = registration.resolve_task(task)
+    env_id = registration.env_id(task)
     root = Path(out)
-    cameras = tuple(C.CAMERAS) if images else ()
+    cameras = tuple(CAMERAS) if images else ()
     env = HACoEnv(task=task, cameras=cameras, image_size=image_size)
     spec = env.task.spec
     if seed_start is None:
@@ -396,7 +390,7 @@ def collect(
                 if int(meta["seed"]) != seed_start + i:
                     raise RuntimeError(f"recorder returned seed {meta['seed']} for attempt {i}")
                 success = bool(meta["success"])
-                failure = None if success else str(meta.get("failure") or TIMEOUT)
+                failure = None if success else str(meta.get("failure") or registration.TIMEOUT)
                 index = None
                 if success or keep_failures:
                     index = writer.add_episode(

@@ -21,12 +21,12 @@ import haco_bench  # noqa: F401  (pins the CPU kernels before numpy loads)
 import numpy as np
 import torch
 
-from haco_bench.control.actions import SLICES
 from haco_bench.data import codec, load_dataset
+from haco_bench.spaces import ACTION_SLICES
 from haco_policy.haco.windows import HAND_EPS
 
 PRESS_Z = 1.05  # right EE target z (m) below which the nominal command presses the cap
-RIGHT_Z = SLICES["right_ee_pos"].start + 2  # the right EE's z target inside the action
+RIGHT_Z = ACTION_SLICES["right_ee_pos"].start + 2  # the right EE's z target inside the action
 
 
 def sweep_end_frames(root: str, episodes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -36,7 +36,7 @@ def sweep_end_frames(root: str, episodes: int) -> tuple[np.ndarray, np.ndarray, 
     for k in range(min(episodes, ds.num_episodes)):
         ep = ds.episode(k)
         nominal = ep["action.nominal"]
-        hand = nominal[:, SLICES["right_hand_q"]]
+        hand = nominal[:, ACTION_SLICES["right_hand_q"]]
         change = np.flatnonzero(np.abs(np.diff(hand, axis=0)).max(1) > HAND_EPS)
         lift = int(change[change > 60][0]) + 1  # the first right-hand change after the start
         low = nominal[:lift, RIGHT_Z] < PRESS_Z

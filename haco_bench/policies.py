@@ -1,0 +1,242 @@
+"""The policy interface every evaluated policy meets, and `load_policy` (DESIGN §8).
+
+A policy has `reset()` and `act(obs) -> action (62,)`; chunked policies also have
+`predict_chunk(obs) -> (H, 62)`. `load_policy(spec, env=None)` accepts:
+
+* ``"expert"``: the compliance-regulated scripted expert (needs `env`: it reads
+  privileged object state and the sensed forces from the env it is bound to);
+* ``"expert-nominal"``: the same operator, its nominal commands executed unregulated;
+* ``"random"``: uniform actions in the action box (seeded);
+* ``"module:factory"``: any callable returning an object with `reset` and `act`; it
+  is called with those of ``observation_space``, ``action_space`` and ``device`` that its
+  signature names (all of them if it takes ``**kwargs``), so an external policy gets
+  observations only, never the env;
+* a checkpoint directory: ``config.json`` (its ``"policy"`` key picks the loader in
+  ``CHECKPOINT_LOADERS``) and ``model.safetensors``, normalisation stats inside.
+
+`policy_checksum(spec)` fingerprints what a spec runs (checkpoint files, or the source
+files of a built-in or factory policy) for result provenance. `policy_kwargs` and
+`seed_globals` are what every rollout (evaluation and collection) does before it loads a
+policy. Checkpoint loaders are string entry points (``CHECKPOINT_LOADERS``): haco_bench
+never imports a policy package until a checkpoint names it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib
+import inspect
+import json
+import sys
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+import haco_bench.expert
+from haco_bench.errors import HacoError, one_line
+from haco_bench.expert.compliance import ComplianceLayer, ComplianceParams
+from haco_bench.expert.operator import ScriptedOperator
+
+
+@runtime_checkable
+class Policy(Protocol):
+    def reset(self) -> None: ...
+
+    def act(self, obs: dict) -> np.ndarray: ...
+
+
+BUILTIN_POLICIES = ("expert", "expert-nominal", "random")  # numpy only, bound to an env
+
+
+class PolicyLoadError(HacoError, ValueError):
+    """A policy spec that cannot be resolved (unknown name, bad factory, missing env)."""
+
+
+class NominalExpert:
+    """The scripted operator's nominal commands, executed as they are."""
+
+    def __init__(self, env) -> None:
+        self.operator = ScriptedOperator(env)
+
+    def reset(self) -> None:
+        self.operator.reset()
+
+    def act(self, obs: dict) -> np.ndarray:
+        return self.operator.act(obs)
+
+
+class CompliantExpert:
+    """The scripted operator's commands regulated by the compliance layer (the expert).
+
+    `last_nominal` keeps the nominal action of the last step, for recording.
+    """
+
+    def __init__(self, env, params=None, plan: str = "plan", plan_kwargs=None) -> None:
+        self.operator = ScriptedOperator(env, plan, plan_kwargs)
+        if params is None:  # the task's own gains (`[compliance]` in its TOML)
+            table = getattr(env.unwrapped.task.spec, "compliance", None)
+            params = ComplianceParams(**dataclasses.asdict(table)) if table else None
+        self.layer = ComplianceLayer(env.unwrapped, params)
+        self.last_nominal: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.operator.reset()
+        self.layer.reset()
+
+    def act(self, obs: dict) -> np.ndarray:
+        self.last_nominal = self.operator.act(obs)
+        return np.asarray(self.layer.regulate(self.last_nominal), dtype=np.float32)
+
+
+class RandomPolicy:
+    """Uniform random actions in the action box, from its own seeded generator."""
+
+    def __init__(self, action_space, seed: int = 0) -> None:
+        self.space = action_space
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs: dict) -> np.ndarray:
+        lo, hi = self.space.low, self.space.high
+        return self.rng.uniform(lo, hi).astype(np.float32)
+
+
+CHECKPOINT_FILES = ("config.json", "model.safetensors")
+# config.json "policy" -> "module:function(dir, device) -> Policy"
+CHECKPOINT_LOADERS = {"haco": "haco_policy.haco.checkpoint:load"}
+FACTORY_KWARGS = ("observation_space", "action_space", "device")
+
+
+def _is_path(spec: str) -> bool:
+    return Path(spec).exists() or "/" in spec or spec.startswith(".")
+
+
+def checkpoint_config(path: str | Path) -> dict:
+    """``config.json`` of a checkpoint directory, checked to be loadable (PolicyLoadError)."""
+    root = Path(path)
+    if not root.is_dir():
+        raise PolicyLoadError(f"no checkpoint directory {str(root)!r}")
+    missing = [f for f in CHECKPOINT_FILES if not (root / f).is_file()]
+    if missing:
+        raise PolicyLoadError(f"checkpoint {root} lacks {', '.join(missing)}")
+    try:
+        config = json.loads((root / "config.json").read_text())
+    except (OSError, ValueError) as err:
+        raise PolicyLoadError(
+            f"checkpoint {root}: config.json is not valid JSON ({one_line(err)})"
+        ) from None
+    if not isinstance(config, dict) or config.get("policy") not in CHECKPOINT_LOADERS:
+        kind = config.get("policy") if isinstance(config, dict) else None
+        raise PolicyLoadError(
+            f"checkpoint {root}: config.json names policy {kind!r}; known: {sorted(CHECKPOINT_LOADERS)}"
+        )
+    return config
+
+
+def _import(target: str, spec: str):
+    module, _, name = target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as err:
+        raise PolicyLoadError(f"cannot import policy factory {spec!r}: {err}") from None
+
+
+def _factory_kwargs(factory, offered: dict) -> dict:
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):  # builtins without a signature: call with nothing
+        return {}
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return offered
+    return {k: v for k, v in offered.items() if k in params}
+
+
+def policy_checksum(spec: str) -> str:
+    """sha256 of what ``spec`` runs: a checkpoint's files, else the defining source files."""
+    h = hashlib.sha256()
+    if _is_path(spec) and Path(spec).is_dir():
+        for f in sorted(p for p in Path(spec).rglob("*") if p.is_file()):
+            h.update(f.relative_to(spec).as_posix().encode() + b"\0" + f.read_bytes())
+        return "sha256:" + h.hexdigest()
+    if spec in BUILTIN_POLICIES:
+        files = [Path(__file__)]
+        if spec != "random":
+            files += sorted(Path(haco_bench.expert.__file__).parent.rglob("*.py"))
+    else:
+        module = importlib.import_module(spec.partition(":")[0])
+        files = [Path(inspect.getfile(module))]
+    h.update(spec.encode() + b"\0")  # expert and expert-nominal share their sources
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return "sha256:" + h.hexdigest()
+
+
+def load_policy(spec: str, env=None, *, inference: dict | None = None, **kwargs) -> Policy:
+    """Resolve a policy spec (see the module docstring) into a `Policy`.
+
+    ``inference``: overrides of a checkpoint's weight-free inference settings (for HACo
+    ``flow_steps``, ``noise_scale``, ``execute_steps``, ``rtc_prefix``), passed to its
+    loader; any other spec refuses them."""
+    if inference and not _is_path(spec):
+        raise PolicyLoadError(
+            f"inference settings {dict(inference)} apply to checkpoint directories only, not {spec!r}"
+        )
+    if spec in ("expert", "expert-nominal"):
+        if env is None:
+            raise PolicyLoadError(f"policy {spec!r} reads privileged state: pass env=")
+        return CompliantExpert(env, **kwargs) if spec == "expert" else NominalExpert(env)
+    if spec == "random":
+        if env is None:
+            raise PolicyLoadError("policy 'random' needs env= for its action space")
+        return RandomPolicy(env.action_space, **kwargs)
+    if _is_path(spec):
+        config = checkpoint_config(spec)
+        loader = _import(CHECKPOINT_LOADERS[config["policy"]], spec)
+        return loader(spec, device=kwargs.get("device", "cpu"), **(inference or {}))
+    if ":" in spec:
+        factory = _import(spec, spec)
+        offered = dict(kwargs)
+        if env is not None:
+            offered.setdefault("observation_space", env.observation_space)
+            offered.setdefault("action_space", env.action_space)
+        policy = factory(**_factory_kwargs(factory, offered))
+        if not isinstance(policy, Policy):
+            raise PolicyLoadError(
+                f"{spec!r} returned {type(policy).__name__}, not a policy with reset() and act(obs)"
+            )
+        return policy
+    raise PolicyLoadError(
+        f"unknown policy {spec!r}: expected expert, expert-nominal, random, module:factory "
+        "or a checkpoint directory"
+    )
+
+
+def policy_kwargs(
+    policy: str, seed: int, device: str, inference: tuple[tuple[str, float], ...] = ()
+) -> dict[str, Any]:
+    """What ``load_policy`` gets besides the env: random's seed, a learned policy's device,
+    a checkpoint's inference overrides."""
+    extra = {"inference": dict(inference)} if inference else {}
+    if policy == "random":
+        return {"seed": int(seed)} | extra
+    return extra if policy in BUILTIN_POLICIES else {"device": device} | extra
+
+
+def seed_globals(seed: int, policy: str) -> None:
+    """Seed numpy's and torch's global generators, and run torch on one intra-op thread.
+
+    torch is imported first for every policy that may use it (seeding only an already
+    imported torch would leave the first episode of each worker process unseeded), and
+    the thread count changes how torch's CPU kernels sum, so an in-process episode runs
+    on one thread as a worker process does (docs/reproducibility.md)."""
+    np.random.seed(seed % 2**32)
+    if policy not in BUILTIN_POLICIES or "torch" in sys.modules:
+        import torch
+
+        torch.manual_seed(seed)
+        torch.set_num_threads(1)
