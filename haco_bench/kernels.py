@@ -1,15 +1,12 @@
 """One set of CPU kernels on every x86-64 CPU with AVX2 and FMA, so seeded rows travel.
 
 The numeric libraries under an episode choose their kernels for the CPU they find, and
-different kernels round differently. One rounding bit changes a contact-rich rollout:
-the same seeds, weights and command gave the UnscrewCap expert other episode lengths, and
-the bundled HACo checkpoint 16/20 against 12/20, on an AMD EPYC VM and on an Intel Xeon
-VM. Each variable in ``PINS`` names the kernels of one
-library; on the AMD VM, setting it to an older ISA changed one chunk of the bundled
-policy bitwise (``ATEN_CPU_CAPABILITY=default``, ``MKL_CBWR=COMPATIBLE``,
-``ONEDNN_MAX_CPU_ISA=AVX``), the expert's episode (``OPENBLAS_CORETYPE=Sandybridge``) or
-the camera images (``GALLIUM_OVERRIDE_CPU_CAPS=sse4.1`` against the default). MuJoCo's
-own library has no CPU dispatch (it is built for AVX, with no AVX-512 code), nor has daqp.
+different kernels round differently; one rounding bit changes a contact-rich rollout, so
+the same seeds, weights and command gave other episodes on two CPU vendors
+(docs/reproducibility.md has the measurements). Each variable in ``PINS`` names the
+kernels of one library (numpy's OpenBLAS, torch's ATen, MKL and oneDNN, Mesa's llvmpipe
+for the cameras). MuJoCo's own library has no CPU dispatch (it is built for AVX, with no
+AVX-512 code), nor has daqp.
 
 ``pin_kernels()`` runs at ``import haco_bench`` and sets each variable the user has not
 set, to the AVX2 level every such CPU has (llvmpipe to SSE4.1 at 128-bit vectors, the

@@ -39,6 +39,12 @@ from haco_bench.errors import HacoError, one_line
 from haco_bench.expert.compliance import ComplianceLayer, ComplianceParams
 from haco_bench.expert.operator import ScriptedOperator
 
+__all__ = [
+    "BUILTIN_POLICIES", "CHECKPOINT_LOADERS", "CompliantExpert", "NominalExpert", "Policy",
+    "PolicyLoadError", "RandomPolicy", "checkpoint_config", "load_policy", "policy_checksum",
+    "policy_kwargs", "seed_globals",
+]  # fmt: skip
+
 
 @runtime_checkable
 class Policy(Protocol):

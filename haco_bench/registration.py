@@ -16,6 +16,8 @@ from haco_bench.tasks.base import TASKS
 
 ENTRY_POINT = "haco_bench.envs.base:HACoEnv"
 
+__all__ = ["TIMEOUT", "env_id", "make_env", "register_all", "registered_tasks", "resolve_task"]
+
 
 def _spec_header(name: str) -> dict:
     """id, instruction and episode length from a task TOML, without building the task."""

@@ -1,5 +1,6 @@
-"""Policies for HACo-Bench: the policy interface and loader; the HACo model in `haco_policy.haco`."""
+"""Policies for HACo-Bench: the HACo model in `haco_policy.haco`, its trainer in
+`haco_policy.train`; the policy interface and loader (`haco_bench.policies`) re-exported."""
 
-from haco_policy.api import Policy, PolicyLoadError, load_policy
+from haco_bench.policies import Policy, PolicyLoadError, load_policy
 
 __all__ = ["Policy", "PolicyLoadError", "load_policy"]

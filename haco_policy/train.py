@@ -1,9 +1,11 @@
 """Train a HACo policy on a HACo-Bench dataset (``haco-bench train --policy haco``).
 
-``train(dataset, out, ...)`` reads top to bottom: resolve the config against the dataset,
-decode the episodes into memory (``TrainingWindows``), build the model, AdamW with linear
-warmup and cosine decay, gradient clipping, optional EMA of the weights; every
-``checkpoint_every`` steps and at the end it writes, atomically,
+`TrainArgs` holds every setting (the CLI's flags are generated from it). `run_training`
+reads top to bottom: `prepare` (resume or init, checks, the config resolved against the
+dataset, the episodes decoded into memory by ``TrainingWindows``, the model, AdamW with
+linear warmup and cosine decay, optional EMA of the weights), then the loop (gradient
+clipping, EMA updates); every ``checkpoint_every`` steps and at the end it writes,
+atomically,
 
 * ``out/train_state.pt``: step, model, EMA, optimizer, RNG states (what ``resume`` needs);
 * ``out/config.json`` + ``out/model.safetensors``: the inference checkpoint (EMA weights
@@ -20,16 +22,15 @@ draws flow times, noise and RTC prefixes.
 
 from __future__ import annotations
 
-import argparse
 import copy
+import dataclasses
 import io
 import json
 import math
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -39,6 +40,7 @@ from haco_bench import spaces
 from haco_bench.data import Dataset, DatasetUnion, feature_key, load_dataset
 from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import HacoError, one_line
+from haco_bench.policies import PolicyLoadError
 from haco_policy.haco import checkpoint
 from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.model import HacoModel
@@ -54,71 +56,194 @@ class TrainError(HacoError, ValueError):
     """Bad training arguments, or an output directory that does not fit them."""
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrainArgs:
+    """Train a HACo policy on one or more datasets (haco-bench collect) into a run directory:
+    the inference checkpoint (config.json + model.safetensors) and train_state.pt."""
+
+    dataset: str | Path | Dataset | DatasetUnion | Sequence[str | Path] = dataclasses.field(
+        metadata={"nargs": "+", "type": str, "metavar": "DIR"}
+    )
+    """dataset directory (haco-bench collect); several are read as one"""
+    out: str | Path = dataclasses.field(metadata={"type": str})
+    """run directory: checkpoint + train_state.pt"""
+    policy: Literal["haco"] = "haco"
+    """policy type"""
+    config: str | HacoConfig | Mapping[str, Any] | None = dataclasses.field(
+        default=None, metadata={"type": str, "metavar": "JSON|FILE"}
+    )
+    """HacoConfig overrides: a JSON object or a file holding one (or, from Python, a dict or
+    a full HacoConfig)"""
+    steps: int = 30_000
+    """optimizer steps (the paper: 30k)"""
+    batch_size: int = 32
+    """windows per optimizer step"""
+    lr: float = 3e-4
+    """peak learning rate (AdamW, betas 0.9/0.95)"""
+    weight_decay: float = 1e-4
+    """AdamW weight decay on weight matrices (not on norms, biases and gates)"""
+    warmup: float = 0.05
+    """fraction of the steps with a linear learning-rate ramp, before the cosine decay"""
+    grad_clip: float = 1.0
+    """gradient norm clip"""
+    seed: int = 0
+    """seed of the window sampler, the flow noise and the initial weights"""
+    device: str = "cpu"
+    """cpu, cuda or cuda:N"""
+    resume: bool = False
+    """continue the run in --out"""
+    ema: float | None = None
+    """EMA decay of the weights, e.g. 0.999 (the checkpoint then holds the EMA weights)"""
+    checkpoint_every: int = 1000
+    """steps between checkpoints (and at the end)"""
+    progress: bool = True
+    """show a progress bar"""
+    init: str | Path | None = dataclasses.field(
+        default=None, metadata={"type": str, "metavar": "CHECKPOINT"}
+    )
+    """start from this checkpoint's weights and config (fine-tuning); --config may then only
+    add a memory: memory_steps, memory_stride, contact_memory"""
+    decision_weight: float = dataclasses.field(default=1.0, metadata={"metavar": "K"})
+    """draw windows where the operator changes its hand targets K times as often"""
+    new_lr_scale: float = dataclasses.field(default=1.0, metadata={"metavar": "K"})
+    """with --init and --config: K times the learning rate for the weights --config adds"""
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "batch_size", "checkpoint_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise TrainError(f"{name} must be a positive integer, got {value!r}")
+        for name in ("lr", "weight_decay", "grad_clip"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise TrainError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not (isinstance(self.warmup, int | float) and 0.0 <= self.warmup <= 1.0):
+            raise TrainError(
+                f"warmup must be a fraction of the steps in [0, 1], got {self.warmup!r}"
+            )
+        if self.ema is not None and not 0.0 < self.ema < 1.0:
+            raise TrainError(f"ema must be a decay in (0, 1) or None, got {self.ema!r}")
+        if not (isinstance(self.decision_weight, int | float) and self.decision_weight >= 1.0):
+            raise TrainError(f"decision_weight must be a number >= 1, got {self.decision_weight!r}")
+        if not (isinstance(self.new_lr_scale, int | float) and 0.0 < self.new_lr_scale <= 1000.0):
+            raise TrainError(
+                f"new_lr_scale must be a number in (0, 1000], got {self.new_lr_scale!r}"
+            )
+        if self.policy != "haco":
+            raise TrainError(f"policy must be 'haco', got {self.policy!r}")
+
+
+@dataclasses.dataclass
+class Run:
+    """Everything the training loop needs, made by `prepare`."""
+
+    args: TrainArgs
+    device: torch.device
+    out: Path
+    state_path: Path
+    cfg: HacoConfig
+    windows: TrainingWindows
+    model: HacoModel
+    opt: torch.optim.Optimizer
+    ema_model: HacoModel | None
+    rng: np.random.Generator
+    gen: torch.Generator
+    start: int
+    added: set[str]
+    record: dict[str, Any]  # the run's settings, saved with every checkpoint
+
+
 def train(
     dataset: str | Path | Dataset | DatasetUnion | Sequence[str | Path],
     out: str | Path,
-    *,
-    config: HacoConfig | Mapping[str, Any] | None = None,
-    steps: int = 30_000,
-    batch_size: int = 32,
-    lr: float = 3e-4,
-    weight_decay: float = 1e-4,
-    warmup: float = 0.05,
-    grad_clip: float = 1.0,
-    seed: int = 0,
-    device: str = "cpu",
-    resume: bool = False,
-    ema: float | None = None,
-    checkpoint_every: int = 1000,
-    progress: bool = True,
-    init: str | Path | None = None,
-    decision_weight: float = 1.0,
-    new_lr_scale: float = 1.0,
+    **settings: Any,
 ) -> Path:
     """Train on ``dataset`` into ``out``; returns ``out`` (a loadable checkpoint directory).
+    ``settings`` are the other fields of `TrainArgs` (``config=``, ``steps=``, …).
 
     ``config``: a full ``HacoConfig``, or a dict of overrides on the default config whose
-    cameras, history, deformation size and instructions come from the dataset. ``warmup``
-    is the fraction of ``steps`` with a linear LR ramp; ``ema`` a decay such as 0.999.
-    ``init``: a checkpoint directory whose weights and config the run starts from;
-    ``config`` may then only add inputs the checkpoint lacks (``INIT_EXTENSIONS``: a
-    memory), whose zero-initialised weights leave the start equal to the checkpoint;
-    ``new_lr_scale`` multiplies the learning rate of those added weights (from zero, Adam
-    moves a weight by about the learning rate per step).
+    cameras, history, deformation size and instructions come from the dataset. ``init``: a
+    checkpoint directory whose weights and config the run starts from; ``config`` may then
+    only add inputs the checkpoint lacks (``INIT_EXTENSIONS``: a memory), whose
+    zero-initialised weights leave the start equal to the checkpoint; ``new_lr_scale``
+    multiplies the learning rate of those added weights (from zero, Adam moves a weight by
+    about the learning rate per step).
     """
-    for name, value in (
-        ("steps", steps),
-        ("batch_size", batch_size),
-        ("checkpoint_every", checkpoint_every),
-    ):
-        if not isinstance(value, int) or value <= 0:
-            raise TrainError(f"{name} must be a positive integer, got {value!r}")
-    if ema is not None and not 0.0 < ema < 1.0:
-        raise TrainError(f"ema must be a decay in (0, 1) or None, got {ema!r}")
-    if not (isinstance(decision_weight, int | float) and decision_weight >= 1.0):
-        raise TrainError(f"decision_weight must be a number >= 1, got {decision_weight!r}")
-    if not (isinstance(new_lr_scale, int | float) and 0.0 < new_lr_scale <= 1000.0):
-        raise TrainError(f"new_lr_scale must be a number in (0, 1000], got {new_lr_scale!r}")
-    dev = resolve_device(device)
-    out = Path(out)
-    ds = open_datasets(dataset)
+    try:
+        args = TrainArgs(dataset=dataset, out=out, **settings)
+    except TypeError as err:
+        raise TrainError(one_line(err)) from None
+    return run_training(args)
+
+
+def run_training(args: TrainArgs) -> Path:
+    """`prepare` the run, then the loop: one optimizer step per iteration, a checkpoint every
+    ``checkpoint_every`` steps and at the end."""
+    run = prepare(args)
+    a, model, opt, ema_model = run.args, run.model, run.opt, run.ema_model
+    warmup_steps = max(1, round(a.warmup * a.steps))
+    model.train()
+    bar = tqdm(total=a.steps, initial=run.start, desc="train", disable=not a.progress, dynamic_ncols=True)  # fmt: skip
+    smooth, t0 = None, time.perf_counter()
+    logs: dict[str, float] = {}
+    for step in range(run.start, a.steps):
+        for group in opt.param_groups:
+            group["lr"] = a.lr * group["lr_scale"] * lr_factor(step, a.steps, warmup_steps)
+        batch = run.windows.sample(a.batch_size, run.rng, run.device)
+        loss, logs = model(batch, generator=run.gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), a.grad_clip)
+        opt.step()
+        if ema_model is not None:
+            update_ema(ema_model, model, min(a.ema, (1 + step) / (10 + step)))
+        smooth = logs["loss"] if smooth is None else 0.98 * smooth + 0.02 * logs["loss"]
+        bar.update(1)
+        bar.set_postfix(loss=f"{smooth:.4f}", gnorm=f"{float(grad_norm):.2f}", refresh=False)
+        done = step + 1
+        if done % a.checkpoint_every == 0 or done == a.steps:
+            state = {
+                "step": done, "config": run.cfg.to_dict(), "frames": len(run.windows),
+                "model": model.state_dict(), "optimizer": opt.state_dict(),
+                "ema": ema_model.state_dict() if ema_model is not None else None,
+                "numpy_rng": json.dumps(run.rng.bit_generator.state),
+                "torch_rng": run.gen.get_state(), "decision_weight": a.decision_weight,
+                "init": run.record["init"], "new_lr_scale": a.new_lr_scale,
+                "added": sorted(run.added),
+            }  # fmt: skip
+            save_state(run.state_path, state)
+            extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run.record,
+                     "wall_s": time.perf_counter() - t0}  # fmt: skip
+            checkpoint.save(
+                run.out, ema_model if ema_model is not None else model, run.cfg,
+                run.windows.stats, extra,
+            )  # fmt: skip
+    bar.close()
+    return run.out
+
+
+def prepare(args: TrainArgs) -> Run:
+    """Resolve the run: resume from ``train_state.pt`` (refusing other settings), or a new
+    run (refusing an occupied ``out``), from ``init`` weights or fresh ones; check the
+    dataset against the config, decode it, build the model, the optimizer and the RNGs."""
+    dev = resolve_device(args.device)
+    out = Path(args.out)
+    config = parse_config(args.config) if isinstance(args.config, str) else args.config
+    ds = open_datasets(args.dataset)
     state_path = out / STATE_FILE
     saved = None
-    if resume and state_path.is_file():
+    if args.resume and state_path.is_file():
         saved = torch.load(state_path, map_location="cpu", weights_only=True)
         cfg = HacoConfig.from_dict(saved["config"])
         if config and resolve_config(config, ds) != cfg:
             raise TrainError(
                 f"resume: the config differs from the one {state_path} was trained with; drop config="
             )
-        if float(saved.get("decision_weight", 1.0)) != decision_weight:
-            raise TrainError(
-                f"resume: {state_path} was trained with decision_weight {saved.get('decision_weight', 1.0)}, not {decision_weight}"
-            )
-        if float(saved.get("new_lr_scale", 1.0)) != new_lr_scale:
-            raise TrainError(
-                f"resume: {state_path} was trained with new_lr_scale {saved.get('new_lr_scale', 1.0)}, not {new_lr_scale}"
-            )
+        for name in ("decision_weight", "new_lr_scale"):
+            if float(saved.get(name, 1.0)) != getattr(args, name):
+                raise TrainError(
+                    f"resume: {state_path} was trained with {name} {saved.get(name, 1.0)}, not {getattr(args, name)}"
+                )
     else:
         if (out / checkpoint.CONFIG_FILE).exists() or state_path.exists():
             raise TrainError(
@@ -126,39 +251,24 @@ def train(
             )
         cfg = resolve_config(config, ds)
     start_weights = None
-    if init is not None and saved is None:
-        start_weights, cfg = init_weights(init)
+    if args.init is not None and saved is None:
+        start_weights, cfg = init_weights(args.init)
         if config:  # only inputs the checkpoint lacks, added zero-initialised
-            if isinstance(config, HacoConfig):
-                raise TrainError(
-                    "init: the run takes the checkpoint's config; pass overrides, not a HacoConfig"
-                )
-            extra = dict(config)
-            bad = sorted(set(extra) - set(INIT_EXTENSIONS))
-            if bad:
-                raise TrainError(
-                    f"init: the run takes the checkpoint's config; config= may only add {list(INIT_EXTENSIONS)}, got {bad}"
-                )
-            if cfg.memory_steps or cfg.contact_memory:
-                raise TrainError("init: the checkpoint has a memory already; drop config=")
-            try:
-                cfg = HacoConfig.from_dict(extra, base=cfg)
-            except (TypeError, ValueError) as err:
-                raise TrainError(f"init: bad config {extra}: {one_line(err)}") from None
-    if saved is None and new_lr_scale != 1.0 and not (init is not None and config):
+            cfg = _extend_init_config(cfg, config)
+    if saved is None and args.new_lr_scale != 1.0 and not (args.init is not None and config):
         raise TrainError("new_lr_scale applies to the inputs an init= run adds with config=")
-    check_dataset(cfg, ds, decisions=decision_weight > 1.0)
+    check_dataset(cfg, ds, decisions=args.decision_weight > 1.0)
     out.mkdir(parents=True, exist_ok=True)
 
     # data: every episode decoded once; the stats go into the checkpoint
-    windows = TrainingWindows(ds, cfg, progress=progress, decision_weight=decision_weight)
+    windows = TrainingWindows(ds, cfg, progress=args.progress, decision_weight=args.decision_weight)
     if saved is not None and saved["frames"] != len(windows):
         raise TrainError(
             f"resume: {state_path} was trained on {saved['frames']} frames, the dataset has {len(windows)}"
         )
 
     # model, optimizer, EMA; weight decay on matrices only (not norms, biases, gates)
-    torch.manual_seed(seed)
+    torch.manual_seed(args.seed)
     model = HacoModel(cfg).to(dev)
     # parameters the init= checkpoint lacks (added by config=): their own param groups
     added: set[str] = set(saved.get("added", [])) if saved is not None else set()
@@ -171,16 +281,17 @@ def train(
             )
         added = set(missing)
     named = list(model.named_parameters())
+    wd, scale = args.weight_decay, args.new_lr_scale
     groups = [
-        {"params": [p for n, p in named if n not in added and p.dim() >= 2], "weight_decay": weight_decay, "lr_scale": 1.0},
+        {"params": [p for n, p in named if n not in added and p.dim() >= 2], "weight_decay": wd, "lr_scale": 1.0},
         {"params": [p for n, p in named if n not in added and p.dim() < 2], "weight_decay": 0.0, "lr_scale": 1.0},
-        {"params": [p for n, p in named if n in added and p.dim() >= 2], "weight_decay": weight_decay, "lr_scale": new_lr_scale},
-        {"params": [p for n, p in named if n in added and p.dim() < 2], "weight_decay": 0.0, "lr_scale": new_lr_scale},
+        {"params": [p for n, p in named if n in added and p.dim() >= 2], "weight_decay": wd, "lr_scale": scale},
+        {"params": [p for n, p in named if n in added and p.dim() < 2], "weight_decay": 0.0, "lr_scale": scale},
     ]  # fmt: skip
-    opt = torch.optim.AdamW([g for g in groups if g["params"]], lr=lr, betas=(0.9, 0.95))
-    ema_model = copy.deepcopy(model).requires_grad_(False) if ema is not None else None
-    rng = np.random.default_rng(seed)
-    gen = torch.Generator(dev).manual_seed(seed)
+    opt = torch.optim.AdamW([g for g in groups if g["params"]], lr=args.lr, betas=(0.9, 0.95))
+    ema_model = copy.deepcopy(model).requires_grad_(False) if args.ema is not None else None
+    rng = np.random.default_rng(args.seed)
+    gen = torch.Generator(dev).manual_seed(args.seed)
     start = 0
     if saved is not None:
         model.load_state_dict(saved["model"])
@@ -191,50 +302,41 @@ def train(
         gen.set_state(saved["torch_rng"])
         start = int(saved["step"])
 
-    warmup_steps = max(1, round(warmup * steps))
-    run = {"steps": steps, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
-           "warmup": warmup, "grad_clip": grad_clip, "seed": seed, "ema": ema,
-           "dataset": dataset_roots(ds), "frames": len(windows), "decision_weight": decision_weight,
-           "decision_share": round(windows.decision_share, 4), "new_lr_scale": new_lr_scale,
-           "init": str(init) if init is not None else None}  # fmt: skip
+    record = {
+        "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
+        "weight_decay": args.weight_decay, "warmup": args.warmup, "grad_clip": args.grad_clip,
+        "seed": args.seed, "ema": args.ema, "dataset": dataset_roots(ds), "frames": len(windows),
+        "decision_weight": args.decision_weight,
+        "decision_share": round(windows.decision_share, 4), "new_lr_scale": args.new_lr_scale,
+        "init": str(args.init) if args.init is not None else None,
+    }  # fmt: skip
     if saved is not None and saved.get("init") is not None:
-        run["init"] = saved["init"]
-    model.train()
-    bar = tqdm(total=steps, initial=start, desc="train", disable=not progress, dynamic_ncols=True)
-    smooth, t0 = None, time.perf_counter()
-    logs: dict[str, float] = {}
-    for step in range(start, steps):
-        for group in opt.param_groups:
-            group["lr"] = lr * group["lr_scale"] * lr_factor(step, steps, warmup_steps)
-        batch = windows.sample(batch_size, rng, dev)
-        loss, logs = model(batch, generator=gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
-        opt.step()
-        if ema_model is not None:
-            update_ema(ema_model, model, min(ema, (1 + step) / (10 + step)))
-        smooth = logs["loss"] if smooth is None else 0.98 * smooth + 0.02 * logs["loss"]
-        bar.update(1)
-        bar.set_postfix(loss=f"{smooth:.4f}", gnorm=f"{float(grad_norm):.2f}", refresh=False)
-        done = step + 1
-        if done % checkpoint_every == 0 or done == steps:
-            state = {
-                "step": done, "config": cfg.to_dict(), "frames": len(windows),
-                "model": model.state_dict(), "optimizer": opt.state_dict(),
-                "ema": ema_model.state_dict() if ema_model is not None else None,
-                "numpy_rng": json.dumps(rng.bit_generator.state), "torch_rng": gen.get_state(),
-                "decision_weight": decision_weight, "init": run["init"],
-                "new_lr_scale": new_lr_scale, "added": sorted(added),
-            }  # fmt: skip
-            save_state(state_path, state)
-            extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run,
-                     "wall_s": time.perf_counter() - t0}  # fmt: skip
-            checkpoint.save(
-                out, ema_model if ema_model is not None else model, cfg, windows.stats, extra
-            )
-    bar.close()
-    return out
+        record["init"] = saved["init"]
+    return Run(
+        args=args, device=dev, out=out, state_path=state_path, cfg=cfg, windows=windows,
+        model=model, opt=opt, ema_model=ema_model, rng=rng, gen=gen, start=start, added=added,
+        record=record,
+    )  # fmt: skip
+
+
+def _extend_init_config(cfg: HacoConfig, config: HacoConfig | Mapping[str, Any]) -> HacoConfig:
+    """An init= checkpoint's config with the inputs ``config`` adds (``INIT_EXTENSIONS``)."""
+    if isinstance(config, HacoConfig):
+        raise TrainError(
+            "init: the run takes the checkpoint's config; pass overrides, not a HacoConfig"
+        )
+    extra = dict(config)
+    bad = sorted(set(extra) - set(INIT_EXTENSIONS))
+    if bad:
+        raise TrainError(
+            f"init: the run takes the checkpoint's config; config= may only add {list(INIT_EXTENSIONS)}, got {bad}"
+        )
+    if cfg.memory_steps or cfg.contact_memory:
+        raise TrainError("init: the checkpoint has a memory already; drop config=")
+    try:
+        return HacoConfig.from_dict(extra, base=cfg)
+    except (TypeError, ValueError) as err:
+        raise TrainError(f"init: bad config {extra}: {one_line(err)}") from None
 
 
 def lr_factor(step: int, steps: int, warmup_steps: int) -> float:
@@ -253,8 +355,6 @@ def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float)
 
 def init_weights(directory: str | Path) -> tuple[dict[str, torch.Tensor], HacoConfig]:
     """(state dict, config) of the checkpoint in ``directory``; TrainError if it does not load."""
-    from haco_policy.api import PolicyLoadError
-
     try:
         policy = checkpoint.load(directory)
     except PolicyLoadError as err:
@@ -346,11 +446,11 @@ def check_dataset(cfg: HacoConfig, ds: Dataset | DatasetUnion, decisions: bool =
             f"dataset {ds.root} lacks {missing} that the config needs (cameras={list(cfg.views)})"
         )
     shapes = {
-        feature_key("tactile/wrench"): [10, cfg.history, 6],
-        feature_key("tactile/deform"): [10, cfg.deform_size, cfg.deform_size],
-        feature_key("torque"): [cfg.history, 44],
-        feature_key("state"): [130],
-        cfg.target_key: [62],
+        feature_key("tactile/wrench"): [spaces.N_PADS, cfg.history, 6],
+        feature_key("tactile/deform"): [spaces.N_PADS, cfg.deform_size, cfg.deform_size],
+        feature_key("torque"): [cfg.history, len(spaces.HAND_JOINT_NAMES)],
+        feature_key("state"): [spaces.STATE_DIM],
+        cfg.target_key: [spaces.ACTION_DIM],
     }
     for key, shape in shapes.items():
         if list(feats[key]["shape"]) != shape:
@@ -371,65 +471,3 @@ def parse_config(text: str | None) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise TrainError(f"--config must be a JSON object, got {type(data).__name__}")
     return data
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="haco-bench train", description="Train a HACo policy.")
-    p.add_argument("--dataset", required=True, nargs="+", metavar="DIR",
-                   help="dataset directory (haco-bench collect); several are read as one")  # fmt: skip
-    p.add_argument("--out", required=True, help="run directory: checkpoint + train_state.pt")
-    p.add_argument("--policy", default="haco", choices=["haco"], help="policy type")
-    p.add_argument("--config", default=None, help="HacoConfig overrides: JSON object or file")
-    p.add_argument("--steps", type=int, default=30_000, help="optimizer steps (the paper: 30k)")
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=3e-4)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
-    p.add_argument("--ema", type=float, default=None, help="EMA decay of the weights, e.g. 0.999")
-    p.add_argument("--checkpoint-every", type=int, default=1000)
-    p.add_argument("--resume", action="store_true", help="continue the run in --out")
-    p.add_argument(
-        "--init",
-        default=None,
-        metavar="CHECKPOINT",
-        help="start from this checkpoint's weights and config (fine-tuning); --config may then "
-        "only add a memory: memory_steps, memory_stride, contact_memory",
-    )
-    p.add_argument(
-        "--decision-weight",
-        type=float,
-        default=1.0,
-        metavar="K",
-        help="draw windows where the operator changes its hand targets K times as often",
-    )
-    p.add_argument(
-        "--new-lr-scale",
-        type=float,
-        default=1.0,
-        metavar="K",
-        help="with --init and --config: K times the learning rate for the weights --config adds",
-    )
-    p.add_argument("--no-progress", action="store_true")
-    return p
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI entry: ``main(["--dataset", D, "--out", O, "--config", '{"d_model": 64}'])``."""
-    args = build_parser().parse_args(argv)
-    try:
-        out = train(
-            args.dataset, args.out, config=parse_config(args.config), steps=args.steps,
-            batch_size=args.batch_size, lr=args.lr, seed=args.seed, device=args.device,
-            resume=args.resume, ema=args.ema, checkpoint_every=args.checkpoint_every,
-            progress=not args.no_progress, init=args.init, decision_weight=args.decision_weight,
-            new_lr_scale=args.new_lr_scale,
-        )  # fmt: skip
-    except HacoError as err:
-        print(f"haco-bench train: {err}", file=sys.stderr)
-        return 2
-    print(out)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -11,12 +11,13 @@ import pytest
 import torch
 from safetensors.torch import load_file, save_file
 
+from haco_bench.cli import main as cli_main
 from haco_bench.collect import collect
 from haco_bench.data import load_dataset
 from haco_policy import PolicyLoadError, load_policy
 from haco_policy.haco import HacoPolicy, load, read_config
 from haco_policy.haco.windows import TrainingWindows, decision_windows
-from haco_policy.train import TrainError, main, train
+from haco_policy.train import TrainError, train
 
 torch.set_num_threads(1)
 
@@ -240,11 +241,11 @@ def test_train_argument_errors_and_cli(dataset, tmp_path, capsys):
             train(dataset, tmp_path / "x", config=TINY, steps=1, device="cuda", progress=False)
     with pytest.raises(TrainError, match=r"bad HACo config: unknown HacoConfig keys \['widht'\]"):
         train(dataset, tmp_path / "x", config={"widht": 1}, steps=1, progress=False)
-    args = ["--dataset", str(dataset.root), "--out", str(tmp_path / "cli"), "--policy", "haco",
+    args = ["train", "--dataset", str(dataset.root), "--out", str(tmp_path / "cli"), "--policy", "haco",
             "--config", json.dumps(TINY), "--steps", "2", "--batch-size", "4", "--no-progress"]  # fmt: skip
-    assert main(args) == 0
+    assert cli_main(args) == 0
     assert load(tmp_path / "cli").config.d_model == 32
-    assert main(args) == 2 and "already holds a training run" in capsys.readouterr().err
+    assert cli_main(args) == 2 and "already holds a training run" in capsys.readouterr().err
 
 
 def test_haco_bench_evaluate_runs_a_checkpoint(run, tmp_path):

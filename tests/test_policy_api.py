@@ -1,4 +1,4 @@
-"""haco_policy.api: the policy loader and the scripted operator behind the experts."""
+"""haco_bench.policies: the policy loader and the scripted operator behind the experts."""
 
 from __future__ import annotations
 

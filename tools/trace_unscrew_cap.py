@@ -37,7 +37,7 @@ import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from haco_bench.cli import _inference_overrides  # noqa: E402
+from haco_bench.eval.runner import inference_overrides  # noqa: E402
 from haco_bench.expert.plans.unscrew_cap import hand_yaw  # noqa: E402
 from haco_bench.policies import policy_kwargs, seed_globals  # noqa: E402
 from haco_bench.registration import TIMEOUT, make_env  # noqa: E402
@@ -159,7 +159,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=5, help="print every N steps (0: summary only)")
     args = ap.parse_args()
     out = trace(
-        args.policy, args.seed, _inference_overrides(args.inference), args.image_size, args.every
+        args.policy, args.seed, inference_overrides(args.inference), args.image_size, args.every
     )
     outcome = "success" if out["success"] else out["failure"]
     print(f"\n{args.policy} seed {args.seed}: {outcome} after {out['steps']} steps, progress"

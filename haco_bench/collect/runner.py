@@ -40,7 +40,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from haco_bench import provenance as _provenance
 from haco_bench import registration
@@ -234,6 +234,57 @@ def _exclusive(root: Path) -> Iterator[None]:
             yield
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
+
+
+# -------------------------------------------------------------------------- arguments
+@dataclass(frozen=True, kw_only=True)
+class CollectArgs:
+    """Record N expert attempts (seed collect_seed_start + i for attempt i) into a LeRobot v3
+    dataset; successes are kept unless --keep-failures. Rerun the same command to resume an
+    interrupted collection."""
+
+    task: str
+    """task id, e.g. UnscrewCap-v0"""
+    episodes: int
+    """attempts in total (N)"""
+    out: str
+    """dataset directory (new, or one to resume)"""
+    workers: int = 1
+    """worker processes"""
+    mode: Literal["expert", "expert-nominal"] = "expert"
+    """commands executed: compliant (expert) or nominal"""
+    keep_failures: bool = False
+    """also keep failed attempts"""
+    images: bool = True
+    """record the camera images"""
+    image_size: int = 128
+    """camera image side (px)"""
+    max_steps: int | None = None
+    """cap on steps per episode (default: the task's max_episode_steps)"""
+    noise: tuple[float, float] | None = dataclasses.field(
+        default=None, metadata={"flag": "--action-noise", "metavar": ("ARM_M", "HAND_RAD")}
+    )
+    """DART-style noise on the executed commands: std of the EE positions (m) and hand joint
+    targets (rad); the recorded action stays the expert's"""
+    takeover: str | None = dataclasses.field(default=None, metadata={"metavar": "POLICY"})
+    """DAgger-style: POLICY (a checkpoint directory) drives each attempt until a seeded
+    takeover step, then the expert continues and only its steps are recorded
+    (haco_bench.collect.takeover)"""
+    takeover_at: Literal["press-end", "press-start"] = "press-end"
+    """after the release, take over at the end of the policy's first press and lift, or 10
+    steps into it and finish that sweep, then lift"""
+    seed_start: int | None = dataclasses.field(default=None, metadata={"metavar": "S"})
+    """attempt i uses seed S + i (default: the task's collect_seed_start); must not reach the
+    task's eval seeds"""
+    progress: bool = True
+    """show a progress bar"""
+
+    def collect_kwargs(self) -> dict[str, Any]:
+        """The arguments of `collect` these settings give (everything but ``command``)."""
+        kw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        at = kw.pop("takeover_at")
+        kw["takeover_rule"] = TakeoverRule(at_press_start=at == "press-start")
+        return kw
 
 
 # -------------------------------------------------------------------------------- collect

@@ -23,6 +23,7 @@ honours ``RAY_ADDRESS`` for a cluster; needs the optional ``ray`` extra).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -31,7 +32,7 @@ import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from haco_bench import kernels
 from haco_bench import provenance as _provenance
@@ -189,6 +190,82 @@ class _PartialLog:
 
     def close(self) -> None:
         self.f.close()
+
+
+# -------------------------------------------------------------------------- arguments
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EvalArgs:
+    """Evaluate a policy on N episodes per task (seed eval_seed_start + i of each task spec,
+    or --seed + i), in parallel worker processes; results are the same whatever --workers.
+    Writes the result JSON (schema haco-bench/eval-result v1) and artifacts next to it; rerun
+    the same command to resume an interrupted run."""
+
+    policy: str
+    """checkpoint directory, expert, expert-nominal, random, or module:factory"""
+    task: str = "all"
+    """task id, comma-separated ids, or all"""
+    episodes: int = 20
+    """episodes per task"""
+    seed: int | None = None
+    """first seed (default: each task's eval_seed_start)"""
+    workers: int = min(os.cpu_count() or 1, 8)
+    """worker processes (default: CPU count, at most 8)"""
+    out: str | None = None
+    """result JSON (default eval_out/<policy>__<task>.json)"""
+    video: int = dataclasses.field(default=0, metadata={"metavar": "K"})
+    """write mp4s of the first K episodes of each task"""
+    plots: bool = False
+    """write a force/torque PNG per episode"""
+    device: str = "cpu"
+    """cpu or cuda, for learned policies"""
+    backend: Literal["process", "ray"] = "process"
+    """worker processes or Ray tasks (optional ray extra)"""
+    images: bool | None = None
+    """cameras on or off (default: on for checkpoints and factories, off for expert,
+    expert-nominal and random)"""
+    image_size: int = 128
+    """camera image side (px)"""
+    max_steps: int | None = None
+    """cap on steps per episode"""
+    name: str | None = None
+    """policy name in tables (default: the spec)"""
+    inference: tuple[str, ...] = dataclasses.field(
+        default=(), metadata={"action": "append", "metavar": "NAME=NUMBER"}
+    )
+    """override a checkpoint's inference setting (repeatable), e.g. noise_scale=0.5 or
+    execute_steps=5; kept in the result's settings"""
+    progress: bool = True
+    """show a progress bar"""
+
+    def evaluate_kwargs(self) -> dict[str, Any]:
+        """The arguments of `evaluate` these settings give (everything but ``command``)."""
+        kw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        kw["tasks"] = kw.pop("task")
+        kw["out"] = self.out or default_out(self.policy, self.task)
+        kw["inference"] = inference_overrides(self.inference)
+        return kw
+
+
+def default_out(policy: str, task: str) -> str:
+    """``eval_out/<policy>__<task>.json`` with unsafe characters replaced."""
+    safe = lambda x: "".join(c if c.isalnum() or c in "-_." else "_" for c in x)  # noqa: E731
+    return f"eval_out/{safe(policy_name(policy))}__{safe(task.replace('HACo/', ''))}.json"
+
+
+def inference_overrides(items: Sequence[str] | None) -> dict[str, float] | None:
+    """``["noise_scale=0.5", "execute_steps=5"]`` -> {name: int or float}; EvalError if malformed."""
+    if not items:
+        return None
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        try:
+            if not (sep and key):
+                raise ValueError
+            out[key] = int(text) if text.lstrip("+-").isdigit() else float(text)
+        except ValueError:
+            raise EvalError(f"--inference wants NAME=NUMBER, got {item!r}") from None
+    return out
 
 
 # ----------------------------------------------------------------------------- evaluate

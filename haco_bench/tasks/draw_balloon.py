@@ -313,7 +313,7 @@ class DrawBalloon(Task):
             [plane_to_sphere(s, radius) for s in template_strokes(t)]
         )
 
-    # ------------------------------------------------------------------------- contacts
+    # ------------------------------------------------------------------------- stepping
     def _contacts(self, model, data):
         """`_scan_contacts` once per physics state (after_step and evaluate share it)."""
         key = (data.time, data.ncon)

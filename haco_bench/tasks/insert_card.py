@@ -234,6 +234,7 @@ class InsertCard(Task):
         self.a = CardPhysics(self.spec.card, "card_a", bit=8)
         self.b = CardPhysics(self.spec.card, "card_b", bit=16)
 
+    # ------------------------------------------------------------------------- building
     def build(self, spec: mujoco.MjSpec) -> None:
         c, lay = self.spec.card, self.spec.layout
         t = c.contact_thickness_m
@@ -257,6 +258,7 @@ class InsertCard(Task):
         self._a_start = np.zeros(3)
         self._loose = 0  # control steps card B has been in neither hand
 
+    # ---------------------------------------------------------------------------- reset
     def reset(self, model, pristine, data, rng) -> None:
         r, p = self.spec.randomization, self.spec.plan
         geoms = np.r_[self.a.geoms, self.b.geoms]
@@ -281,6 +283,7 @@ class InsertCard(Task):
         self._a_start = self._mid(*self.a.ends(data))
         self._loose = 0
 
+    # -------------------------------------------------------------------------- judging
     @staticmethod
     def _mid(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         return 0.5 * (p0 + p1)
@@ -329,6 +332,7 @@ class InsertCard(Task):
         }  # fmt: skip
         return TaskStatus(success, failure, progress, terms)
 
+    # ----------------------------------------------------------------------- start pose
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Left: the ring pad 4 cm over its place on A; right: card B's tip, in the grip,
         just short of A and over it (`start_poses`)."""

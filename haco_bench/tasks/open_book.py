@@ -267,6 +267,7 @@ class OpenBook(Task):
         super().__init__(spec)
         self.physics = BookPhysics(self.spec)
 
+    # ------------------------------------------------------------------------- building
     def build(self, spec: mujoco.MjSpec) -> None:
         self.physics.build(spec)
 
@@ -282,6 +283,7 @@ class OpenBook(Task):
         self.plate_index[ph.plate_geoms] = np.arange(len(ph.plate_geoms))
         self._start = np.zeros(3)
 
+    # ---------------------------------------------------------------------------- reset
     def reset(self, model, pristine, data, rng) -> None:
         r, ph = self.spec.randomization, self.physics
         blocks = ph.plates[:-1]
@@ -295,6 +297,7 @@ class OpenBook(Task):
         mujoco.mj_kinematics(model, data)
         self._start = data.xpos[self.book].copy()
 
+    # -------------------------------------------------------------------------- judging
     def hand_page_force(self, model, data) -> float:
         """Total normal force of the hands on the page blocks, N."""
         return float(robot_normal_forces(model, data, self.page_group, 1, self.robot_geom)[0])
@@ -330,6 +333,7 @@ class OpenBook(Task):
         }  # fmt: skip
         return TaskStatus(held, failure, progress, terms)
 
+    # ----------------------------------------------------------------------- start pose
     def initial_ee(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Left: fingers down over the book's far side; right: the thumb 5 cm out from
         the fore-edge."""

@@ -450,7 +450,7 @@ class SqueezeToothpaste(Task):
         self._reset_state()
         self._tube_ref = rest
 
-    # ------------------------------------------------------------------------- contacts
+    # ------------------------------------------------------------------------- stepping
     def _plate_forces(self, model, data) -> np.ndarray:
         """(2 * sections,) total normal force of the robot on each wall plate, N."""
         return robot_normal_forces(

@@ -281,6 +281,7 @@ class UnscrewCap(Task):
         data.eq_active[[self.eq_thread, self.eq_weld]] = 1
         self._released_turns = None
 
+    # ------------------------------------------------------------------------- stepping
     def after_step(self, model, data) -> None:
         if data.eq_active[self.eq_thread] and self.turns(data) >= self.spec.thread.release_turns:
             data.eq_active[[self.eq_thread, self.eq_weld]] = 0  # the thread has run out

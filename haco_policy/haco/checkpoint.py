@@ -25,7 +25,7 @@ from safetensors.torch import save as st_save
 
 from haco_bench.data.layout import atomic_write_bytes
 from haco_bench.errors import one_line
-from haco_policy.api import PolicyLoadError
+from haco_bench.policies import PolicyLoadError
 from haco_policy.haco.config import HacoConfig
 from haco_policy.haco.model import HacoModel
 from haco_policy.haco.normalize import STAT_NAMES

@@ -1,4 +1,4 @@
-"""`HacoPolicy`: a trained HACo network behind the `haco_policy.api.Policy` interface.
+"""`HacoPolicy`: a trained HACo network behind the `haco_bench.policies.Policy` interface.
 
 ``act(obs)`` runs a chunk queue with real-time chunking: it samples a chunk of H = 40
 steps, executes ``config.execute_steps`` of them, then replans from the latest observation
