@@ -82,7 +82,7 @@ class CompliantExpert:
     def __init__(self, env, params=None, plan: str = "plan", plan_kwargs=None) -> None:
         self.operator = ScriptedOperator(env, plan, plan_kwargs)
         if params is None:  # the task's own gains (`[compliance]` in its TOML)
-            table = getattr(env.unwrapped.task.spec, "compliance", None)
+            table = env.unwrapped.task.spec.compliance
             params = ComplianceParams(**dataclasses.asdict(table)) if table else None
         self.layer = ComplianceLayer(env.unwrapped, params)
         self.last_nominal: np.ndarray | None = None

@@ -43,6 +43,7 @@ class TaskSpec:
     eval_seed_start: int
     eval_seed_count: int
     collect_seed_start: int
+    compliance: ComplianceSpec | None = None  # the expert's regulation gains (`[compliance]`)
 
     def __post_init__(self) -> None:
         if not self.id.startswith("HACo/") or not self.id.endswith(("-v0", "-v1", "-v2")):
