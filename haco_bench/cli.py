@@ -61,12 +61,12 @@ def _no_flag(f: dataclasses.Field) -> str:
     return "--no-" + _flag(f).removeprefix("--")
 
 
-def _base_type(tp: Any) -> tuple[Any, bool]:
-    """(the type without ``| None``, whether None was allowed)."""
+def _base_type(tp: Any) -> Any:
+    """The type without ``| None`` (a union of several types stays as it is)."""
     if isinstance(tp, types.UnionType) or typing.get_origin(tp) is typing.Union:
         args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return (args[0] if len(args) == 1 else tp), len(args) < len(typing.get_args(tp))
-    return tp, False
+        return args[0] if len(args) == 1 else tp
+    return tp
 
 
 def add_flags(parser: argparse.ArgumentParser, cls: type) -> None:
@@ -79,7 +79,7 @@ def add_flags(parser: argparse.ArgumentParser, cls: type) -> None:
     docs = field_docs(cls)
     for f in dataclasses.fields(cls):
         meta = dict(f.metadata)
-        tp, _ = _base_type(hints[f.name])
+        tp = _base_type(hints[f.name])
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         default = None if required else f.default
         help_ = docs.get(f.name)

@@ -79,8 +79,9 @@ def make_env(
     **kwargs: Any,
 ) -> gym.Env:
     """The task's registered env (TimeLimit included), with ``max_steps`` overriding the
-    spec's ``max_episode_steps`` when given; ``kwargs`` go to the env (e.g. render_mode)."""
-    register_all()
+    spec's ``max_episode_steps`` when given; ``kwargs`` go to the env (e.g. render_mode).
+    The ids are registered already: importing this module runs ``haco_bench``'s
+    ``register_all()``."""
     kwargs |= {"cameras": tuple(cameras), "image_size": int(image_size)}
     if max_steps is not None:
         kwargs["max_episode_steps"] = int(max_steps)

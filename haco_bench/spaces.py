@@ -27,14 +27,13 @@ __all__ = [
     "CAMERAS", "DEFAULT_DEFORM_RES", "DEFAULT_IMAGE_SIZE", "DIGITS", "EE_POS_STATE",
     "HAND_ACTION", "HAND_JOINTS", "HAND_JOINT_NAMES", "HAND_Q_STATE", "HAND_SLICES",
     "HISTORY", "IMAGE_KEYS", "LEFT_EE_POS", "LEFT_EE_ROT6D", "LEFT_HAND_Q", "N_ARM",
-    "N_HAND", "N_PADS", "N_Q", "OBS_KEYS", "PAD_NAMES", "PAD_SLICES", "RIGHT_EE_POS",
+    "N_HAND", "N_PADS", "OBS_KEYS", "PAD_NAMES", "PAD_SLICES", "RIGHT_EE_POS",
     "RIGHT_EE_ROT6D", "RIGHT_HAND_Q", "SIDES", "STATE_DIM", "STATE_SLICES",
-    "action_names", "ee_pos", "ee_rot6d", "hand_q", "observation_shapes", "state_names",
+    "action_names", "observation_shapes", "state_names",
 ]  # fmt: skip
 
 N_PADS = len(PAD_GEOMS)  # 10 fingertip pads: L thumb..pinky, R thumb..pinky
 PAD_NAMES = PAD_GEOMS
-N_Q = len(SIDES) * (N_ARM + N_HAND)  # 56 joints: left arm, left hand, right arm, right hand
 HISTORY = 9  # steps of wrench and torque history in the observation (oldest first)
 DEFAULT_DEFORM_RES = 16  # deformation map R x R per pad
 DEFAULT_IMAGE_SIZE = 128
@@ -87,21 +86,6 @@ STATE_DIM = STATE_SLICES["right_ee_rot6d"].stop  # 130
 HAND_Q_STATE = np.r_[STATE_SLICES["left_hand_q"], STATE_SLICES["right_hand_q"]]
 # Observed EE positions inside the state (left xyz, right xyz).
 EE_POS_STATE = np.r_[STATE_SLICES["left_ee_pos"], STATE_SLICES["right_ee_pos"]]
-
-
-def ee_pos(a: np.ndarray, side: str) -> np.ndarray:
-    """View of one arm's EE position target inside an action (…, 62)."""
-    return a[..., ACTION_SLICES[f"{side}_ee_pos"]]
-
-
-def ee_rot6d(a: np.ndarray, side: str) -> np.ndarray:
-    """View of one arm's 6-D EE rotation target inside an action (…, 62)."""
-    return a[..., ACTION_SLICES[f"{side}_ee_rot6d"]]
-
-
-def hand_q(a: np.ndarray, side: str) -> np.ndarray:
-    """View of one hand's 22 joint targets inside an action (…, 62)."""
-    return a[..., ACTION_SLICES[f"{side}_hand_q"]]
 
 
 # ----------------------------------------------------------------------- observation

@@ -41,7 +41,7 @@ import numpy as np
 from haco_bench.collect.episode import record_steps
 from haco_bench.policies import CompliantExpert, load_policy, policy_kwargs, seed_globals
 from haco_bench.registration import TIMEOUT, make_env
-from haco_bench.spaces import CAMERAS, SIDES
+from haco_bench.spaces import CAMERAS, PAD_SLICES, SIDES
 from haco_bench.tasks import task_class
 
 TAKEOVER_STREAM = 0x7A4E  # second word of the takeover rule's seed (the first: the episode seed)
@@ -92,7 +92,7 @@ class _PressWatch:
 
     def __init__(self, rule: TakeoverRule) -> None:
         self.rule = rule
-        self.pads = slice(0, 5) if rule.hand == SIDES[0] else slice(5, 10)
+        self.pads = PAD_SLICES[rule.hand]
         self.pressing, self.below, self.began_after, self.steps = False, 0, False, 0
 
     def update(self, fingertip_force: np.ndarray, after_milestone: bool) -> bool:

@@ -25,7 +25,7 @@ from haco_bench.spaces import (
     ACTION_SLICES,
     DEFAULT_DEFORM_RES,
     DEFAULT_IMAGE_SIZE,
-    N_PADS,
+    PAD_SLICES,
     SIDES,
     observation_shapes,
 )
@@ -230,10 +230,7 @@ class HACoEnv(gym.Env):
         """(10, 6) or, for one ``side``, (5, 6): the latest sensed fingertip wrench per pad
         (force N, torque N·m, pad frame), as the observation's newest history row."""
         w = self.haptics.wrench
-        if side is None:
-            return w.copy()
-        k = SIDES.index(side) * (N_PADS // len(SIDES))
-        return w[k : k + N_PADS // len(SIDES)].copy()
+        return (w if side is None else w[PAD_SLICES[side]]).copy()
 
     # ------------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:

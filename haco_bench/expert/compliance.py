@@ -223,13 +223,12 @@ class FingertipForceQP:
     outward-normal component) would miss it."""
 
     def __init__(self, model: mujoco.MjModel, side: str, params: ComplianceParams) -> None:
-        k = C.SIDES.index(side)
         self.model, self.params = model, params
         joints = [model.joint(f"{side}_{j}") for j in C.HAND_JOINTS]
         self.dofs = np.array([j.dofadr[0] for j in joints])
         self.q_lo, self.q_hi = np.array([j.range for j in joints]).T
-        self.sites = np.array([model.site(s).id for s in C.PAD_SITES[PAD_SLICES[C.SIDES[k]]]])
-        pads = slice(5 * k, 5 * k + 5)
+        pads = PAD_SLICES[side]
+        self.sites = np.array([model.site(s).id for s in C.PAD_SITES[pads]])
         self.force_limit = per_pad(params.force_limit_n)[pads]
         self.stiffness = per_pad(params.pad_stiffness_n_per_m)[pads]
         self.weights = per_pad(params.weights)[pads]
