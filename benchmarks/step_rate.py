@@ -9,12 +9,20 @@ the same states with the same controls on the same compiled model, so the ratio
 isolates what the env adds (IK, sensing, task checks, rendering).
 
     python benchmarks/step_rate.py [--task unscrew_cap|draw_balloon|all] [--steps 300]
-        [--repeats 3] [--no-workers]
+        [--repeats 3] [--no-workers] [--profile]
+
+``--profile`` adds, per task and phase, where a control step's time goes (µs per step):
+physics, IK, servo commands, action handling, haptics (wrench, deformation, joint
+torque, histories), task checks, observation assembly, info and rendering. Each
+component is timed by wrapping the function the env calls (a few hundred ns per call),
+so the rows add up to the timed step; "other" is the step's own glue.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import itertools
 import multiprocessing as mp
 import os
@@ -29,9 +37,11 @@ import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from haco_bench.envs import base as env_base  # noqa: E402
 from haco_bench.envs.base import HACoEnv  # noqa: E402
 from haco_bench.expert import hold_action, scripted_plan  # noqa: E402
 from haco_bench.expert.plans.unscrew_cap import cap_press_turn, cap_scissor_lift  # noqa: E402
+from haco_bench.sensing import suite as sensing_suite  # noqa: E402
 from haco_bench.tasks.base import TASKS  # noqa: E402
 
 STATE = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -51,22 +61,27 @@ def scripted_actions(env: HACoEnv) -> Iterator[np.ndarray]:
     yield from cap_scissor_lift(env)
 
 
+def phase_actions(env: HACoEnv, phase: str, steps: int, seed: int) -> Iterator[np.ndarray]:
+    """The actions of one run: random near the start pose, or the scripted episode."""
+    if phase != "random":
+        return itertools.islice(scripted_actions(env), steps)
+    rng = np.random.default_rng(seed)
+    lo, hi = env.action_space.low, env.action_space.high
+    base = hold_action(env)
+    acts = []
+    for _ in range(steps):
+        a = rng.uniform(lo, hi)
+        a[:18] = base[:18] + rng.normal(0, 0.02, 18)  # EE near the start pose
+        acts.append(a)
+    return iter(acts)
+
+
 def measure(
     cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0, task: str = "unscrew_cap"
 ) -> dict:
     env = HACoEnv(task=task, cameras=cameras)
     env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    if phase == "random":
-        lo, hi = env.action_space.low, env.action_space.high
-        base = hold_action(env)
-        acts = []
-        for _ in range(steps):
-            a = rng.uniform(lo, hi)
-            a[:18] = base[:18] + rng.normal(0, 0.02, 18)  # EE near the start pose
-            acts.append(a)
-    else:
-        acts = itertools.islice(scripted_actions(env), steps)
+    acts = phase_actions(env, phase, steps, seed)
     size = mujoco.mj_stateSize(env.model, STATE)
     states, ctrls, ncon = [], [], []
     t0 = time.perf_counter()
@@ -106,6 +121,124 @@ def measure_median(
     return {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
 
 
+# component -> where the env reaches it: (object or module, attribute name, owner)
+PROFILE_ROWS = (
+    "physics", "ik", "servo", "action handling", "haptics: wrench", "haptics: deform",
+    "haptics: torque", "haptics: histories", "haptics: other", "task checks",
+    "observation", "info", "rendering", "other",
+)  # fmt: skip
+
+
+class _Timers:
+    def __init__(self) -> None:
+        self.total: dict[str, float] = dict.fromkeys(PROFILE_ROWS, 0.0)
+
+    def wrap(self, name: str, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.total[name] += time.perf_counter() - t0
+
+        return timed
+
+
+class _TimedMujoco:
+    """The `mujoco` module as the env module sees it, with `mj_step` timed."""
+
+    def __init__(self, mj_step) -> None:
+        self.mj_step = mj_step
+
+    def __getattr__(self, name):
+        return getattr(mujoco, name)
+
+
+@contextlib.contextmanager
+def _patched(pairs):
+    """Set (owner, attribute, value) triples for the duration of the block."""
+    old = [(owner, attr, getattr(owner, attr)) for owner, attr, _ in pairs]
+    try:
+        for owner, attr, value in pairs:
+            setattr(owner, attr, value)
+        yield
+    finally:
+        for owner, attr, value in reversed(old):
+            setattr(owner, attr, value)
+
+
+def profile(task: str, phase: str, steps: int, cameras: tuple[str, ...] = (), seed: int = 0):
+    """(µs per control step of each PROFILE_ROWS component, steps, mean contacts)."""
+    env = HACoEnv(task=task, cameras=cameras)
+    env.reset(seed=seed)
+    acts = phase_actions(env, phase, steps, seed)
+    t = _Timers()
+    hap = env.haptics
+    pairs = [
+        (env_base, "mujoco", _TimedMujoco(t.wrap("physics", mujoco.mj_step))),
+        (env.ik, "solve", t.wrap("ik", env.ik.solve)),
+        (env.servos, "command", t.wrap("servo", env.servos.command)),
+        (env_base, "validate_action", t.wrap("action handling", env_base.validate_action)),
+        (env_base, "clip_action", t.wrap("action handling", env_base.clip_action)),
+        (env_base, "rot6d_to_mat", t.wrap("action handling", env_base.rot6d_to_mat)),
+        (sensing_suite, "fingertip_wrench", t.wrap("haptics: wrench", sensing_suite.fingertip_wrench)),
+        (sensing_suite, "deformation_maps", t.wrap("haptics: deform", sensing_suite.deformation_maps)),
+        (sensing_suite, "hand_joint_torques", t.wrap("haptics: torque", sensing_suite.hand_joint_torques)),
+        (hap.wrench_hist, "push", t.wrap("haptics: histories", hap.wrench_hist.push)),
+        (hap.torque_hist, "push", t.wrap("haptics: histories", hap.torque_hist.push)),
+        (hap, "update", t.wrap("haptics: other", hap.update)),
+        (env.task, "after_step", t.wrap("task checks", env.task.after_step)),
+        (env.task, "evaluate", t.wrap("task checks", env.task.evaluate)),
+        (env, "_render_views", t.wrap("rendering", env._render_views)),
+        (env, "_observation", t.wrap("observation", env._observation)),
+        (env, "_info", t.wrap("info", env._info)),
+    ]  # fmt: skip
+    n, ncon, step_s = 0, 0, 0.0
+    with _patched(pairs):
+        for a in acts:
+            t0 = time.perf_counter()
+            env.step(a)
+            step_s += time.perf_counter() - t0
+            n += 1
+            ncon += env.data.ncon
+    env.close()
+    us = {k: v * 1e6 / n for k, v in t.total.items()}
+    # nested timers: report each component's own time
+    sub = ("haptics: wrench", "haptics: deform", "haptics: torque", "haptics: histories")
+    us["haptics: other"] -= sum(us[k] for k in sub)
+    us["observation"] -= us["rendering"]
+    us["other"] = step_s * 1e6 / n - sum(v for k, v in us.items() if k != "other")
+    return us, n, ncon / n
+
+
+def print_profile(tasks: list[str], steps: int, repeats: int) -> None:
+    """Per task, both phases: median µs per control step of each component."""
+    for task in tasks:
+        cols = {}
+        for phase in ("random", "scripted"):
+            runs = [profile(task, phase, steps, seed=s) for s in range(repeats)]
+            cols[phase] = {k: float(np.median([r[0][k] for r in runs])) for k in PROFILE_ROWS}
+            cols[phase]["contacts"] = float(np.median([r[2] for r in runs]))
+        print(f"\n{task}: µs per control step (median of {repeats} runs of {steps} steps)")
+        print(f"{'component':20s} {'random':>9s} {'scripted':>9s}")
+        for k in PROFILE_ROWS:
+            print(f"{k:20s} {cols['random'][k]:9.1f} {cols['scripted'][k]:9.1f}")
+        for label, fn in (
+            ("env (not physics)", lambda c: sum(v for k, v in c.items() if k not in ("physics", "contacts"))),
+            ("step total", lambda c: sum(v for k, v in c.items() if k != "contacts")),
+        ):  # fmt: skip
+            print(f"{label:20s} {fn(cols['random']):9.1f} {fn(cols['scripted']):9.1f}")
+        ratio = {
+            ph: c["physics"] / sum(v for k, v in c.items() if k != "contacts")
+            for ph, c in cols.items()
+        }
+        print(f"{'physics / total':20s} {ratio['random']:9.2f} {ratio['scripted']:9.2f}")
+        print(
+            f"{'mean contacts':20s} {cols['random']['contacts']:9.1f} {cols['scripted']['contacts']:9.1f}"
+        )
+
+
 def _worker(args):
     cameras, steps, seed = args
     return measure(cameras, "random", steps, seed)["env_steps_per_s"]
@@ -119,8 +252,14 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=300, help="control steps per run")
     p.add_argument("--repeats", type=int, default=3, help="runs per row (median reported)")
     p.add_argument("--no-workers", action="store_true", help="skip the 1-vs-2 process check")
+    p.add_argument(
+        "--profile", action="store_true", help="only the per-component time of a control step"
+    )
     args = p.parse_args()
     tasks = list(TASKS) if args.task == "all" else [args.task]
+    if args.profile:
+        print_profile(tasks, args.steps, args.repeats)
+        return
     for task in tasks:
         print(
             f"{task} step rate, {args.steps} control steps per run, median of "

@@ -7,11 +7,14 @@ limits are constraints of the QP (mink ``ConfigurationLimit`` and ``VelocityLimi
 
 from __future__ import annotations
 
+import ctypes
 import functools
 
+import daqp
 import mink
 import mujoco
 import numpy as np
+import qpsolvers
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.scene import new_spec
@@ -75,9 +78,26 @@ class ArmIK:
             task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot), pos))
         step = self.dt / self.iterations
         for _ in range(self.iterations):
-            vel = mink.solve_ik(
-                self.configuration, [*self.tasks, self.posture], step, self.solver,
-                damping=1e-3, limits=self.limits,
-            )  # fmt: skip
-            self.configuration.integrate_inplace(vel, step)
+            self.configuration.integrate_inplace(self._velocity(step), step)
         return self.configuration.q[self._qadr].copy()
+
+    def _velocity(self, step: float) -> np.ndarray:
+        """`mink.solve_ik`'s velocity, the same numbers: mink builds the QP; with daqp it
+        goes to the solver as qpsolvers would pass it, without qpsolvers' per-call checks
+        (and without mink's limit check, which only logs)."""
+        qp = mink.build_ik(
+            self.configuration, [*self.tasks, self.posture], step, damping=1e-3,
+            limits=self.limits,
+        )  # fmt: skip
+        if self.solver != "daqp" or qp.G is None or qp.A is not None:
+            result = qpsolvers.solve_problem(qp, solver=self.solver)
+            found, dq = result.found, result.x
+        else:
+            rows = qp.G.shape[0]
+            dq, _, flag, _ = daqp.solve(
+                qp.P, qp.q, qp.G, qp.h, np.full(rows, -1e30), np.zeros(rows, dtype=ctypes.c_int)
+            )
+            found = flag > 0
+        if not found:
+            raise mink.NoSolutionFound(self.solver)
+        return dq / step

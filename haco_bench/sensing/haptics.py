@@ -3,16 +3,16 @@
 Pad frame (one site per pad, made in ``sim/hand.py``): z = outward palmar normal of the
 pad, x = along the digit toward the tip, y = z × x. A wrench is the force (N) and torque
 (N·m, about the pad site) that the pad exerts on what it touches, so pressing an object
-reads +Fz. Contacts are selected with numpy before ``mj_contactForce`` is called on the
-pad contacts only (DESIGN §11: ≈0.75 ms instead of ≈2.1 ms for a Python loop).
+reads +Fz. Pad contacts are selected with numpy and their forces gathered at once
+(``sim.contacts``), with no Python loop over pads or contacts.
 """
 
 from __future__ import annotations
 
-import functools
-
 import mujoco
 import numpy as np
+
+from haco_bench.sim.contacts import contact_forces
 
 
 def pad_contacts(
@@ -45,9 +45,7 @@ def fingertip_wrench(
     ids, pad, sign = pad_contacts(data, pad_of_geom)
     if ids.size == 0:
         return out
-    f6 = np.zeros((ids.size, 6))
-    for row, cid in enumerate(ids):
-        mujoco.mj_contactForce(model, data, int(cid), f6[row])
+    f6 = contact_forces(model, data, ids)
     frame = data.contact.frame[ids].reshape(-1, 3, 3)  # rows: normal (geom1->geom2), t1, t2
     # Contact-frame force acts on geom2; the pad pushes the other geom: + if pad is geom1.
     force_w = sign[:, None] * np.einsum("kji,kj->ki", frame, f6[:, :3])
@@ -115,9 +113,10 @@ def deformation_maps(
     sites = pad_site_ids[pad]
     rot = data.site_xmat[sites].reshape(-1, 3, 3)
     local = np.einsum("kji,kj->ki", rot, data.contact.pos[ids] - data.site_xpos[sites])
-    grids = [_grid(float(pad_half_length_m[k]), float(pad_radius_m[k]), res) for k in pad]
-    u = np.stack([g[0] for g in grids])  # (k, R)
-    v = np.stack([g[1] for g in grids])
+    # each contact's pad grid (`pad_grid` of its pad), (k, R)
+    half_u, half_v = pad_half_length_m[pad][:, None], pad_radius_m[pad][:, None]
+    base = (np.arange(res) + 0.5) / res * 2
+    u, v = base * half_u - half_u, base * half_v - half_v
     cell = np.maximum(u[:, 1] - u[:, 0], v[:, 1] - v[:, 0])
     a2 = np.maximum(pad_radius_m[pad] * depth, cell**2)
     rho2 = (u[:, :, None] - local[:, 0, None, None]) ** 2 + (
@@ -126,8 +125,3 @@ def deformation_maps(
     patch = depth[:, None, None] * np.clip(1.0 - rho2 / a2[:, None, None], 0.0, None)
     np.maximum.at(maps, pad, patch)
     return maps * 1e3
-
-
-@functools.lru_cache(maxsize=64)
-def _grid(half_length_m: float, half_width_m: float, res: int) -> tuple[np.ndarray, np.ndarray]:
-    return pad_grid(half_length_m, half_width_m, res)

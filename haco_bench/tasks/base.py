@@ -13,6 +13,7 @@ import numpy as np
 
 from haco_bench.errors import UnknownTask
 from haco_bench.sim import constants as C
+from haco_bench.sim.contacts import normal_forces
 from haco_bench.sim.scene import new_spec
 from haco_bench.tasks.spec import TaskSpec, load_spec
 
@@ -97,8 +98,7 @@ def robot_normal_forces(
 ) -> np.ndarray:  # fmt: skip
     """(n_groups,) total normal force, N, of the robot's geoms on each group of object geoms
     (``group_of_geom``: (ngeom,) the group of each geom, -1 for none), summed over the
-    contacts between a robot geom and a grouped one, in contact order; ``mj_contactForce``
-    is called on those contacts only."""
+    contacts between a robot geom and a grouped one, in contact order."""
     out = np.zeros(n_groups)
     n = data.ncon
     if n == 0:
@@ -107,10 +107,7 @@ def robot_normal_forces(
     grp = group_of_geom[g]
     hit = np.flatnonzero(((grp[:, 0] >= 0) & robot_geom[g[:, 1]])
                          | ((grp[:, 1] >= 0) & robot_geom[g[:, 0]]))  # fmt: skip
-    f6 = np.zeros(6)
-    for cid in hit:
-        mujoco.mj_contactForce(model, data, int(cid), f6)
-        out[grp[cid].max()] += f6[0]
+    np.add.at(out, grp[hit].max(axis=1), normal_forces(model, data, hit))  # in contact order
     return out
 
 

@@ -67,6 +67,7 @@ import numpy as np
 import numpy.typing as npt
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.contacts import normal_forces
 from haco_bench.sim.poses import BARREL_AXIS, BARREL_TOUCH, BRACE_ROT, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, set_free_pose, uniform
@@ -431,7 +432,7 @@ class DrawBalloon(Task):
         if len(skin):
             other = np.where(g[skin, 0] == self.skin, g[skin, 1], g[skin, 0])
             depth = np.maximum(-data.contact.dist[skin], 0.0)
-            fn = _normal_forces(model, data, skin)
+            fn = normal_forces(model, data, skin)
             out["pop"] = float(np.max(fn / self._f_pop[other]))
             out["deform"] = float(np.max(depth / self._d_max[other]))
             tip = np.flatnonzero(other == self.tip)
@@ -445,34 +446,7 @@ class DrawBalloon(Task):
             pen_c & (self.right_hand_geom[g[:, 0]] | self.right_hand_geom[g[:, 1]])
         )
         out["touch"] = len(grip) > 0
-        carry = float(data.contact.friction[grip, 0] @ _normal_forces(model, data, grip))
-        out["held"] = carry >= self.pen_weight_n
-        return out
-        g = data.contact.geom[:n]
-        f6 = np.zeros(6)
-        on_skin = (g[:, 0] == self.skin) | (g[:, 1] == self.skin)
-        on_skin &= ~(self.stand_geom[g[:, 0]] | self.stand_geom[g[:, 1]])
-        best = -1.0
-        for cid in np.flatnonzero(on_skin):
-            other = int(g[cid, 1] if g[cid, 0] == self.skin else g[cid, 0])
-            depth = max(-float(data.contact.dist[cid]), 0.0)
-            mujoco.mj_contactForce(model, data, int(cid), f6)
-            out["pop"] = max(out["pop"], f6[0] / self._f_pop[other])
-            out["deform"] = max(out["deform"], depth / self._d_max[other])
-            if other == self.tip:
-                out["tip_f"] += f6[0]
-                if f6[0] > best:
-                    best, out["point"], out["tip_pen"] = f6[0], data.contact.pos[cid].copy(), depth
-        body = model.geom_bodyid[g]
-        pen_c = (body[:, 0] == self.pen) | (body[:, 1] == self.pen)
-        grip = np.flatnonzero(
-            pen_c & (self.right_hand_geom[g[:, 0]] | self.right_hand_geom[g[:, 1]])
-        )
-        carry = 0.0
-        for cid in grip:
-            mujoco.mj_contactForce(model, data, int(cid), f6)
-            carry += data.contact.friction[cid][0] * f6[0]
-        out["touch"] = len(grip) > 0
+        carry = float(data.contact.friction[grip, 0] @ normal_forces(model, data, grip))
         out["held"] = carry >= self.pen_weight_n
         return out
 
@@ -587,20 +561,6 @@ class DrawBalloon(Task):
             "pen_tip": data.site_xpos[self.tip_site].copy(),
             "coverage": np.array(self._best[0]),
         }
-
-
-def _normal_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -> np.ndarray:
-    """(k,) normal force N of the contacts ``ids``: with an elliptic cone the first
-    constraint row of a contact is its normal force (what `mj_contactForce` copies)."""
-    if model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
-        adr = data.contact.efc_address[ids]
-        return np.where(adr >= 0, data.efc_force[np.maximum(adr, 0)], 0.0)
-    f6 = np.zeros(6)
-    out = np.zeros(len(ids))
-    for i, cid in enumerate(ids):
-        mujoco.mj_contactForce(model, data, int(cid), f6)
-        out[i] = f6[0]
-    return out
 
 
 def _tangent_capsule_quat(a: float) -> tuple[float, float, float, float]:

@@ -69,6 +69,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.contacts import contact_forces
 from haco_bench.sim.poses import (
     BARREL_AXIS,
     BARREL_TOUCH,
@@ -514,9 +515,8 @@ class SqueezeToothpaste(Task):
         on_brush = self.brush_geom_mask[g]
         hit = np.flatnonzero((on_brush[:, 1] & self.robot_geom[g[:, 0]])
                              | (on_brush[:, 0] & self.robot_geom[g[:, 1]]))  # fmt: skip
-        f6, lift = np.zeros(6), 0.0
-        for cid in hit:
-            mujoco.mj_contactForce(model, data, int(cid), f6)
+        lift = 0.0
+        for cid, f6 in zip(hit, contact_forces(model, data, hit), strict=True):
             # contact frame rows: normal (geom1 -> geom2), tangents; f6 acts on geom2
             world = data.contact.frame[cid].reshape(3, 3).T @ f6[:3]
             lift += world[2] if on_brush[cid, 1] else -world[2]

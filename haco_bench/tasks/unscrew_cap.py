@@ -56,6 +56,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.contacts import normal_forces
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
@@ -382,15 +383,11 @@ class UnscrewCap(Task):
         robot = self.robot_geom[g]
         hit = np.flatnonzero(((grp[:, 0] >= 0) & robot[:, 1]) | ((grp[:, 1] >= 0) & robot[:, 0]))
         axis = data.xmat[self.bottle].reshape(3, 3)[:, 2]
-        f6 = np.zeros(6)
-        for cid in hit:
-            mujoco.mj_contactForce(model, data, int(cid), f6)
-            if grp[cid].max() == 1:
-                out[2] += f6[0]
-            elif self.wall in g[cid] and abs(data.contact.frame[cid, :3] @ axis) < 0.5:
-                out[0] += f6[0]
-            else:
-                out[1] += f6[0]
+        radial = (g[hit] == self.wall).any(axis=1) & (
+            np.abs(data.contact.frame[hit, :3] @ axis) < 0.5
+        )
+        part = np.where(grp[hit].max(axis=1) == 1, 2, np.where(radial, 0, 1))
+        np.add.at(out, part, normal_forces(model, data, hit))  # in contact order
         return float(out[0]), float(out[1]), float(out[2])
 
     def evaluate(self, model, data) -> TaskStatus:

@@ -1,0 +1,45 @@
+"""Contact forces of many contacts at once, equal bit for bit to `mujoco.mj_contactForce`.
+
+With an elliptic friction cone (every HACo task) a contact's constraint rows hold its
+force in the contact frame (normal, then tangential and torsional), which is what
+`mj_contactForce` copies; a gather over those rows gives the same numbers without one
+Python call per contact. With a pyramidal cone the forces are decoded by MuJoCo, one call
+per contact.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+
+def contact_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -> np.ndarray:
+    """(k, 6) force N and torque N·m in the contact frame of the contacts ``ids`` (what
+    `mj_contactForce` writes for each; zero for a contact excluded from the solver)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    out = np.zeros((ids.size, 6))
+    if ids.size == 0:
+        return out
+    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+        for row, cid in enumerate(ids):
+            mujoco.mj_contactForce(model, data, int(cid), out[row])
+        return out
+    adr = data.contact.efc_address[ids]
+    dim = data.contact.dim[ids]
+    live = adr >= 0
+    for j in range(int(dim.max())):
+        rows = live & (dim > j)
+        out[rows, j] = data.efc_force[adr[rows] + j]
+    return out
+
+
+def normal_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -> np.ndarray:
+    """(k,) normal force N of the contacts ``ids`` (`mj_contactForce`'s first entry)."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+        return contact_forces(model, data, ids)[:, 0]
+    adr = data.contact.efc_address[ids]
+    out = np.zeros(ids.size)
+    live = adr >= 0
+    out[live] = data.efc_force[adr[live]]
+    return out
