@@ -32,6 +32,10 @@ def action_bounds() -> tuple[np.ndarray, np.ndarray]:
 
 def validate_action(action: npt.ArrayLike) -> np.ndarray:
     """Float64 copy of a well-formed action; ValueError naming what is wrong otherwise."""
+    if type(action) is np.ndarray and action.dtype.kind == "f" and action.shape == (ACTION_DIM,):
+        a = action.astype(np.float64)  # the common case, checked in one pass
+        if np.isfinite(a).all():
+            return a
     try:
         raw = np.asarray(action)
         if raw.dtype.kind in "cUSVmM" or (raw.dtype == object and _has_complex(raw)):

@@ -7,14 +7,12 @@ limits are constraints of the QP (mink ``ConfigurationLimit`` and ``VelocityLimi
 
 from __future__ import annotations
 
-import ctypes
 import functools
 
 import daqp
 import mink
 import mujoco
 import numpy as np
-import qpsolvers
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.scene import new_spec
@@ -28,11 +26,12 @@ def _ik_model() -> mujoco.MjModel:
 class ArmIK:
     """Turns EE pose targets (world frame) into arm joint targets, both arms at once."""
 
-    def __init__(self, *, dt: float, iterations: int = 1, solver: str = "daqp") -> None:
+    def __init__(self, *, dt: float, iterations: int = 1) -> None:
         self.model = _ik_model()
         self.dt = dt
         self.iterations = iterations
-        self.solver = solver
+        self.solver = "daqp"
+        self.damping = 1e-3
         self.configuration = mink.Configuration(self.model)
         self.tasks = [
             mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3)
@@ -60,6 +59,9 @@ class ArmIK:
             ),
         ]
         self._qadr = np.array([self.model.joint(j).qposadr[0] for j in C.ARM_JOINT_NAMES])
+        self._objective = [*self.tasks, self.posture]
+        self._vel_limit = self.limits[1]
+        self._vel_rows: tuple[float, mink.limits.Constraint] | None = None
 
     def reset(self, q_arm: np.ndarray) -> None:
         """Start from arm joint positions (12,) in ARM_JOINT_NAMES order."""
@@ -82,22 +84,36 @@ class ArmIK:
         return self.configuration.q[self._qadr].copy()
 
     def _velocity(self, step: float) -> np.ndarray:
-        """`mink.solve_ik`'s velocity, the same numbers: mink builds the QP; with daqp it
-        goes to the solver as qpsolvers would pass it, without qpsolvers' per-call checks
-        (and without mink's limit check, which only logs)."""
-        qp = mink.build_ik(
-            self.configuration, [*self.tasks, self.posture], step, damping=1e-3,
-            limits=self.limits,
-        )  # fmt: skip
-        if self.solver != "daqp" or qp.G is None or qp.A is not None:
-            result = qpsolvers.solve_problem(qp, solver=self.solver)
-            found, dq = result.found, result.x
-        else:
-            rows = qp.G.shape[0]
-            dq, _, flag, _ = daqp.solve(
-                qp.P, qp.q, qp.G, qp.h, np.full(rows, -1e30), np.zeros(rows, dtype=ctypes.c_int)
-            )
-            found = flag > 0
-        if not found:
+        """`mink.solve_ik`'s velocity for this step, the same numbers with less per-call
+        work: the QP is assembled from mink's task residuals and limit rows as mink's
+        `build_ik` assembles it (H = WᵀW + (damping + Σμ)·I, c = −eᵀW; G, h stacked in
+        limit order), the velocity limit's rows (a function of the step only) are kept
+        from the previous call, and daqp gets the problem as qpsolvers would pass it."""
+        cfg = self.configuration
+        weighted, errors, mu = [], [], 0.0
+        for task in self._objective:
+            w, e, m = task.compute_qp_residual(cfg)
+            weighted.append(w)
+            errors.append(e)
+            mu += m
+        W = np.vstack(weighted)
+        H = W.T @ W
+        c = -(np.concatenate(errors) @ W)
+        H.flat[:: H.shape[0] + 1] += self.damping + mu
+        G, h = [], []
+        for limit in self.limits:
+            con = self._velocity_rows(step) if limit is self._vel_limit else None
+            con = con or limit.compute_qp_inequalities(cfg, step)
+            if not con.inactive:
+                G.append(con.G)
+                h.append(con.h)
+        G, h = np.vstack(G), np.hstack(h)
+        dq, _, flag, _ = daqp.solve(H, c, G, h, np.full(h.size, -1e30), np.zeros(h.size, np.intc))
+        if flag <= 0:
             raise mink.NoSolutionFound(self.solver)
         return dq / step
+
+    def _velocity_rows(self, step: float) -> mink.limits.Constraint:
+        if self._vel_rows is None or self._vel_rows[0] != step:
+            self._vel_rows = (step, self._vel_limit.compute_qp_inequalities(self.configuration, step))
+        return self._vel_rows[1]

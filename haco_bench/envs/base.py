@@ -16,7 +16,6 @@ from haco_bench.control import (
     JointServos,
     action_bounds,
     clip_action,
-    mat_to_rot6d,
     rot6d_to_mat,
 )
 from haco_bench.control.actions import validate_action
@@ -35,6 +34,7 @@ from haco_bench.spaces import (
 from haco_bench.tasks.base import Task, compiled_model, task_class
 
 SETTLE_S = 0.1  # physics time after reset before the first observation (objects settle)
+_ROT6D_ENTRIES = [0, 3, 6, 1, 4, 7]  # columns 0 and 1 of a row-major 3x3 (`mat_to_rot6d`)
 
 
 @functools.lru_cache(maxsize=16)
@@ -268,10 +268,11 @@ class HACoEnv(gym.Env):
     # ------------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:
         d = self.data
-        ee = []
-        for s in self._ee_sites:
-            ee += [d.site_xpos[s], mat_to_rot6d(d.site_xmat[s])]
-        state = np.concatenate([d.qpos[self._q_state], d.qvel[self._v_state], *ee])
+        # per EE: position, then rot6d (the rotation matrix's columns 0 and 1)
+        ee = np.concatenate(
+            [d.site_xpos[self._ee_sites], d.site_xmat[self._ee_sites][:, _ROT6D_ENTRIES]], axis=1
+        )
+        state = np.concatenate([d.qpos[self._q_state], d.qvel[self._v_state], ee.ravel()])
         obs = {f"images/{c}": img for c, img in self._render_views().items()}
         obs |= {
             "state": state.astype(np.float32),
