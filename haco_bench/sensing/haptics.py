@@ -39,10 +39,12 @@ def fingertip_wrench(
     data: mujoco.MjData,
     pad_of_geom: np.ndarray,
     pad_site_ids: np.ndarray,
+    contacts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """(n_pads, 6) force N + torque N·m that each pad exerts, in its pad frame."""
+    """(n_pads, 6) force N + torque N·m that each pad exerts, in its pad frame.
+    ``contacts``: `pad_contacts` of this state, if already found."""
     out = np.zeros((len(pad_site_ids), 6))
-    ids, pad, sign = pad_contacts(data, pad_of_geom)
+    ids, pad, sign = pad_contacts(data, pad_of_geom) if contacts is None else contacts
     if ids.size == 0:
         return out
     f6 = contact_forces(model, data, ids)
@@ -53,7 +55,7 @@ def fingertip_wrench(
     sites = pad_site_ids[pad]
     rot = data.site_xmat[sites].reshape(-1, 3, 3)
     arm = data.contact.pos[ids] - data.site_xpos[sites]
-    torque_w += np.cross(arm, force_w)
+    torque_w += _cross(arm, force_w)
     local = np.concatenate(
         [np.einsum("kji,kj->ki", rot, force_w), np.einsum("kji,kj->ki", rot, torque_w)], axis=1
     )
@@ -101,10 +103,12 @@ def deformation_maps(
     pad_half_length_m: np.ndarray,
     pad_radius_m: np.ndarray,
     res: int,
+    contacts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """(n_pads, R, R) indentation maps (mm) of every pad from the current contacts."""
+    """(n_pads, R, R) indentation maps (mm) of every pad from the current contacts.
+    ``contacts``: `pad_contacts` of this state, if already found."""
     maps = np.zeros((len(pad_site_ids), res, res))
-    ids, pad, _ = pad_contacts(data, pad_of_geom)
+    ids, pad, _ = pad_contacts(data, pad_of_geom) if contacts is None else contacts
     depth = -data.contact.dist[ids]
     keep = depth > 0
     if not np.any(keep):
@@ -122,6 +126,18 @@ def deformation_maps(
     rho2 = (u[:, :, None] - local[:, 0, None, None]) ** 2 + (
         v[:, None, :] - local[:, 1, None, None]
     ) ** 2
-    patch = depth[:, None, None] * np.clip(1.0 - rho2 / a2[:, None, None], 0.0, None)
-    np.maximum.at(maps, pad, patch)
+    patch = depth[:, None, None] * np.maximum(1.0 - rho2 / a2[:, None, None], 0.0)
+    # the largest patch per pad: a loop over the few contacts measured 4x faster than
+    # np.maximum.at or a sorted reduceat (a max is exact, so all give the same numbers)
+    for k, p in enumerate(pad.tolist()):
+        np.maximum(maps[p], patch[k], out=maps[p])
     return maps * 1e3
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of (k, 3) arrays: `np.cross`'s numbers without its axis handling."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out

@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench
+from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench, pad_contacts
 from haco_bench.sensing.history import History
 from haco_bench.sensing.noise import WrenchNoise
 from haco_bench.sensing.torque import hand_joint_torques
@@ -71,12 +71,14 @@ class HapticSuite:
         self.torque_hist.push(self._masked_torque())
 
     def _read(self, data: mujoco.MjData) -> None:
-        self.wrench = fingertip_wrench(self.model, data, self.pad_of_geom, self.pad_sites)
+        contacts = pad_contacts(data, self.pad_of_geom)
+        self.wrench = fingertip_wrench(self.model, data, self.pad_of_geom, self.pad_sites, contacts)
         sensed = self.wrench if self.noise is None else self.noise.apply(self.wrench)
         self.sensed_wrench = sensed * self.tactile_mask[:, None]
         self.deform = deformation_maps(
-            data, self.pad_of_geom, self.pad_sites, self.pad_half, self.pad_radius, self.res
-        ).astype(np.float32)
+            data, self.pad_of_geom, self.pad_sites, self.pad_half, self.pad_radius, self.res,
+            contacts,
+        ).astype(np.float32)  # fmt: skip
         self.deform *= self.tactile_mask[:, None, None]
         self.torque = hand_joint_torques(data, self.hand_act)
 

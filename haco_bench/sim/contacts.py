@@ -12,6 +12,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+_AXES = np.arange(6)
+
 
 def contact_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -> np.ndarray:
     """(k, 6) force N and torque N·m in the contact frame of the contacts ``ids`` (what
@@ -24,12 +26,10 @@ def contact_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) 
         for row, cid in enumerate(ids):
             mujoco.mj_contactForce(model, data, int(cid), out[row])
         return out
-    adr = data.contact.efc_address[ids]
-    dim = data.contact.dim[ids]
-    live = adr >= 0
-    for j in range(int(dim.max())):
-        rows = live & (dim > j)
-        out[rows, j] = data.efc_force[adr[rows] + j]
+    con = data.contact
+    adr, dim = con.efc_address[ids], con.dim[ids]
+    rows = (adr >= 0)[:, None] & (_AXES < dim[:, None])  # (k, 6): the rows each one has
+    out[rows] = data.efc_force[(adr[:, None] + _AXES)[rows]]
     return out
 
 

@@ -164,6 +164,7 @@ class CardPhysics:
 
     def __init__(self, card: Card, name: str, bit: int) -> None:
         self.card, self.name, self.bit = card, name, bit
+        self._flatness: tuple[bytes, float] | None = None  # (plastic offsets, flatness m)
 
     def build(self, parent: mujoco.MjsBody, pos, quat=(1.0, 0.0, 0.0, 0.0), free: bool = True):
         """Add the card's strips under ``parent`` (its first strip at ``pos``/``quat``, the
@@ -217,7 +218,10 @@ class CardPhysics:
         plastic hinge offsets alone (the shape it keeps when let go) and measured as ISO
         1101 flatness (`profile_flatness`)."""
         plastic = data.plastic[model.jnt_plasticadr[self.hinges]]
-        return profile_flatness(plastic, self.card.length_m / self.card.strips)
+        key = plastic.tobytes()  # the plastic offsets change only while the card yields
+        if self._flatness is None or self._flatness[0] != key:
+            self._flatness = (key, profile_flatness(plastic, self.card.length_m / self.card.strips))
+        return self._flatness[1]
 
     def ends(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
         """World points of the card's two ends on its centre line: the first strip's
@@ -234,13 +238,19 @@ def profile_flatness(bends_rad: np.ndarray, strip_m: float) -> float:
     plane, and the least gap between two parallel lines that hold it (the least width of
     its convex hull: for each line through two of its points, the spread of all points
     across that line)."""
-    heading = np.r_[0.0, np.cumsum(bends_rad)]  # (strips,) each strip's direction
-    pts = np.vstack([[0.0, 0.0], np.cumsum(strip_m * np.c_[np.cos(heading), np.sin(heading)], 0)])
-    i, j = np.triu_indices(len(pts), 1)
+    heading = np.concatenate([[0.0], np.cumsum(bends_rad)])  # (strips,) each strip's direction
+    steps = strip_m * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+    pts = np.vstack([[0.0, 0.0], np.cumsum(steps, 0)])
+    i, j = _pairs(len(pts))
     d = pts[j] - pts[i]  # (pairs, 2)
-    normal = np.c_[-d[:, 1], d[:, 0]] / np.linalg.norm(d, axis=1, keepdims=True)
+    normal = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.linalg.norm(d, axis=1, keepdims=True)
     across = normal @ pts.T  # (pairs, points)
     return float((across.max(1) - across.min(1)).min())
+
+
+@functools.cache
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.triu_indices(n, 1)
 
 
 # A card's strips run along its first strip's +x: turned 90° about z, along world +y.
