@@ -3,13 +3,14 @@
 For each phase (random actions near the start pose; a scripted episode with contact:
 for UnscrewCap the press-turn-lift primitives of `haco_bench.expert` at their default,
 gentle settings, for the other tasks the task's own force-blind plan) the env is stepped
-and the MuJoCo state
-at each control step is recorded; the raw reference replays `mj_step` × substeps from
-the same states with the same controls on the same compiled model, so the ratio
-isolates what the env adds (IK, sensing, task checks, rendering).
+and after each control
+step the raw reference replays `mj_step` × substeps from the state before it with the
+same controls on the same compiled model, so the ratio isolates what the env adds (IK,
+sensing, task checks, rendering); the two timings interleave step by step, so a CPU
+whose speed drifts (a shared VM) slows both alike.
 
     python benchmarks/step_rate.py [--task unscrew_cap|draw_balloon|all] [--steps 300]
-        [--repeats 3] [--no-workers] [--profile]
+        [--repeats 3] [--no-workers] [--no-cameras] [--profile]
 
 ``--profile`` adds, per task and phase, where a control step's time goes (µs per step):
 physics, IK, servo commands, action handling, haptics (wrench, deformation, joint
@@ -82,27 +83,26 @@ def measure(
     env = HACoEnv(task=task, cameras=cameras)
     env.reset(seed=seed)
     acts = phase_actions(env, phase, steps, seed)
-    size = mujoco.mj_stateSize(env.model, STATE)
-    states, ctrls, ncon = [], [], []
-    t0 = time.perf_counter()
-    n = 0
+    # each control step is replayed as raw physics at once, from the same state with the
+    # same controls: the env and raw timings interleave, so CPU clock drift hits both
+    m, d_raw = env.model, mujoco.MjData(env.model)
+    state = np.empty(mujoco.mj_stateSize(m, STATE))
+    env_s = raw_s = 0.0
+    n, ncon = 0, []
     for a in acts:
         n += 1
-        s = np.empty(size)
-        mujoco.mj_getState(env.model, env.data, s, STATE)
-        states.append(s)
+        mujoco.mj_getState(m, env.data, state, STATE)
+        t0 = time.perf_counter()
         env.step(a)
-        ctrls.append(env.data.ctrl.copy())
+        t1 = time.perf_counter()
+        mujoco.mj_setState(m, d_raw, state, STATE)
+        d_raw.ctrl[:] = env.data.ctrl
+        t2 = time.perf_counter()
+        mujoco.mj_step(m, d_raw, env.n_substeps)
+        t3 = time.perf_counter()
+        env_s += t1 - t0
+        raw_s += t3 - t2
         ncon.append(env.data.ncon)
-    env_s = time.perf_counter() - t0
-    # raw physics from the same states, same model, same controls
-    m, d = env.model, mujoco.MjData(env.model)
-    t0 = time.perf_counter()
-    for s, c in zip(states, ctrls, strict=False):
-        mujoco.mj_setState(m, d, s, STATE)
-        d.ctrl[:] = c
-        mujoco.mj_step(m, d, env.n_substeps)
-    raw_s = time.perf_counter() - t0
     env.close()
     return {
         "env_steps_per_s": n / env_s,
@@ -255,6 +255,7 @@ def main() -> None:
     p.add_argument(
         "--profile", action="store_true", help="only the per-component time of a control step"
     )
+    p.add_argument("--no-cameras", action="store_true", help="skip the rows with cameras")
     args = p.parse_args()
     tasks = list(TASKS) if args.task == "all" else [args.task]
     if args.profile:
@@ -269,7 +270,7 @@ def main() -> None:
             f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}"
         )
         for phase in ("random", "scripted"):
-            for cams in ((), ("ego", "left_wrist", "right_wrist")):
+            for cams in ((),) if args.no_cameras else ((), ("ego", "left_wrist", "right_wrist")):
                 r = measure_median(cams, phase, args.steps, args.repeats, task)
                 name = "none" if not cams else "3 x 128^2"
                 print(

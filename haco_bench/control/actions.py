@@ -65,5 +65,5 @@ def _has_complex(raw: np.ndarray) -> bool:
 
 def clip_action(a: np.ndarray, low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, int]:
     """Clip to the box; returns the clipped action and how many entries were out of range."""
-    clipped = np.clip(a, low, high)
+    clipped = np.minimum(np.maximum(a, low), high)  # np.clip's numbers (a has no NaN)
     return clipped, int(np.count_nonzero(clipped != a))

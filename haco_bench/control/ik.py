@@ -115,5 +115,8 @@ class ArmIK:
 
     def _velocity_rows(self, step: float) -> mink.limits.Constraint:
         if self._vel_rows is None or self._vel_rows[0] != step:
-            self._vel_rows = (step, self._vel_limit.compute_qp_inequalities(self.configuration, step))
+            self._vel_rows = (
+                step,
+                self._vel_limit.compute_qp_inequalities(self.configuration, step),
+            )
         return self._vel_rows[1]

@@ -308,7 +308,7 @@ class HACoEnv(gym.Env):
             "failure": status.failure,
             "progress": float(status.progress),
             "fingertip_force": force.astype(np.float32),
-            "excess_force": float(np.clip(force - self.task.spec.safe_force_n, 0, None).sum()),
+            "excess_force": float(np.maximum(force - self.task.spec.safe_force_n, 0.0).sum()),
             "instruction": self.instruction,
             "action_clipped": clipped,
             "rot6d_degenerate": degenerate,
