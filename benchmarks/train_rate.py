@@ -1,0 +1,155 @@
+"""Training speed on a real dataset: decode time, batch sampling and optimizer steps/s, here
+and in an earlier commit measured in the same run, as ratios (issue 30's yardstick).
+
+    python benchmarks/train_rate.py --dataset DS [--policy haco] [--batch-size 32]
+        [--steps 20] [--rounds 2] [--reference REV | --no-reference] [--threads 2]
+
+- decode: `TrainingWindows` over DS (every episode decoded into memory), seconds;
+- sample: ms to draw one training batch from the decoded windows;
+- train: steps/s of the real training loop (`haco_policy.train.train`: sampling, forward,
+  backward, clipping, AdamW, EMA) by its own clock (the checkpoint's ``wall_s``), from a
+  run of ``--warm`` steps and one of ``--warm + --steps``: the difference leaves out the
+  first steps' warm-up.
+
+``--reference REV`` (default: e518c5c, the code before issue 30) is measured from a
+temporary git worktree of REV, by this same file run with that tree first on the import
+path; the two alternate round by round, so a CPU whose speed drifts slows both alike.
+Each figure is the median of ``--rounds``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import haco_policy
+from haco_policy.haco.windows import TrainingWindows
+from haco_policy.train import open_datasets, resolve_config, train
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_REFERENCE = "e518c5c"
+
+
+def measure(dataset: str, policy: str, batch: int, steps: int, warm: int) -> dict[str, float]:
+    """One round of the three figures, in this process (its code: whatever is imported)."""
+    ds = open_datasets(dataset)
+    cfg = resolve_config(None, ds, policy)
+    t0 = time.perf_counter()
+    windows = TrainingWindows(ds, cfg, progress=False)
+    decode_s = time.perf_counter() - t0
+    rng = np.random.default_rng(0)
+    windows.sample(batch, rng)
+    t0 = time.perf_counter()
+    for _ in range(10):
+        windows.sample(batch, rng)
+    sample_ms = (time.perf_counter() - t0) / 10 * 1e3
+    walls = []  # the loop's own clock (the checkpoint's wall_s): no decoding in it
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in (warm, warm + steps):
+            out = train(dataset, Path(tmp) / f"run{n}", policy=policy, steps=n,
+                        batch_size=batch, checkpoint_every=10**9, progress=False)  # fmt: skip
+            walls.append(json.loads((Path(out) / "config.json").read_text())["extra"]["wall_s"])
+    return {
+        "decode_s": decode_s,
+        "sample_ms": sample_ms,
+        "steps_per_s": steps / max(walls[1] - walls[0], 1e-9),
+    }
+
+
+def reference_round(tree: Path, args: argparse.Namespace) -> dict[str, float]:
+    """`measure` in a subprocess that imports the reference tree's code."""
+    cmd = [sys.executable, __file__, "--dataset", str(Path(args.dataset).resolve()),
+           "--policy", args.policy, "--batch-size", str(args.batch_size),
+           "--steps", str(args.steps), "--warm", str(args.warm), "--threads", str(args.threads),
+           "--one-round"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise SystemExit(f"train_rate: the reference run failed: {tail}")
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    if Path(r.pop("root")) != tree.resolve():  # an editable install shadowing the tree
+        raise SystemExit(
+            f"train_rate: the reference run imported haco_policy from elsewhere than {tree}"
+        )
+    return r
+
+
+def worktree(rev: str) -> tuple[Path, tempfile.TemporaryDirectory]:
+    tmp = tempfile.TemporaryDirectory(prefix="train_rate_")
+    path = Path(tmp.name) / "tree"
+    r = subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(path), rev],
+                       capture_output=True, text=True)  # fmt: skip
+    if r.returncode != 0:
+        raise SystemExit(f"train_rate: cannot check out {rev}: {r.stderr.strip().splitlines()[-1]}")
+    return path, tmp
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument("--dataset", required=True, help="a haco-bench dataset directory")
+    p.add_argument("--policy", default="haco", help="a policy type of `haco-bench train`")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--steps", type=int, default=20, help="timed training steps per round")
+    p.add_argument("--warm", type=int, default=3, help="steps of the run subtracted from it")
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ref = p.add_mutually_exclusive_group()
+    ref.add_argument("--reference", default=DEFAULT_REFERENCE, metavar="REV")
+    ref.add_argument("--no-reference", action="store_true")
+    p.add_argument("--one-round", action="store_true", help=argparse.SUPPRESS)  # internal
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    if not Path(args.dataset).is_dir():
+        raise SystemExit(f"train_rate: no dataset directory {args.dataset}")
+    if args.one_round:
+        r = measure(args.dataset, args.policy, args.batch_size, args.steps, args.warm)
+        print(json.dumps({**r, "root": str(Path(haco_policy.__file__).resolve().parent.parent)}))
+        return
+    tree = tmp = None
+    if not args.no_reference:
+        tree, tmp = worktree(args.reference)
+    here, there = [], []
+    try:
+        for k in range(args.rounds):
+            here.append(measure(args.dataset, args.policy, args.batch_size, args.steps, args.warm))
+            if tree is not None:
+                there.append(reference_round(tree, args))
+            print(f"round {k + 1}/{args.rounds}: here {here[-1]}" + (f", reference {there[-1]}" if there else ""),
+                  file=sys.stderr)  # fmt: skip
+    finally:
+        if tree is not None:
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tree)],
+                           capture_output=True)  # fmt: skip
+            tmp.cleanup()
+    med = {k: float(np.median([r[k] for r in here])) for k in here[0]}
+    ds = open_datasets(args.dataset)
+    print(f"train rate: {args.policy}, batch {args.batch_size}, {args.steps} timed steps, "
+          f"median of {args.rounds} rounds, {torch.get_num_threads()} torch threads, "
+          f"{ds.num_episodes} episodes in {args.dataset}")  # fmt: skip
+    print(f"{'figure':12s} {'here':>10s}" + (f" {'reference':>10s} {'ratio':>7s}" if there else ""))
+    for key, unit in (("decode_s", "s"), ("sample_ms", "ms"), ("steps_per_s", "/s")):
+        line = f"{key:12s} {med[key]:10.3f}"
+        if there:
+            ref_med = float(np.median([r[key] for r in there]))
+            # ratio > 1 is better: time shrinks, steps/s grows
+            ratio = med[key] / ref_med if key == "steps_per_s" else ref_med / med[key]
+            line += f" {ref_med:10.3f} {ratio:6.2f}x"
+        print(line + f"  ({unit})")
+    if there:
+        print(f"reference: {args.reference}; ratios > 1 mean faster here")
+
+
+if __name__ == "__main__":
+    main()
