@@ -1,4 +1,5 @@
-"""`haco-bench` commands: list-envs, view, demo, collect, train, evaluate, serve, leaderboard.
+"""`haco-bench` commands: list-envs, view, demo, collect, train, evaluate, serve, leaderboard,
+reproduce.
 
 The flags of collect, train, evaluate and serve are generated from their argument
 dataclasses (`CollectArgs`, `TrainArgs`, `EvalArgs`, `ServeArgs`: one flag per field, its
@@ -28,6 +29,7 @@ from haco_bench.eval import evaluate, leaderboard
 from haco_bench.eval.report import format_table
 from haco_bench.eval.runner import EvalArgs
 from haco_bench.registration import registered_tasks, resolve_task
+from haco_bench.reproduce import reproduce
 from haco_bench.serving.server import ServeArgs, serve
 
 # The trainer lives in the policy package, reached through string entry points so that
@@ -229,6 +231,14 @@ def _leaderboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    only = [c for part in args.only for c in part.split(",") if c]
+    wd = reproduce(args.recipe, workdir=args.workdir, only=only, workers=args.workers,
+                   progress=not args.no_progress)  # fmt: skip
+    print(f"reproduce: {args.recipe} done in {wd}")
+    return 0
+
+
 def _dataclass_command(
     sub: argparse._SubParsersAction, name: str, cls: type, run: Callable[[Any], int], help_: str
 ) -> None:
@@ -281,6 +291,23 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
                         "verify each result's policy checksum against its checkpoint files "
                         "where present")  # fmt: skip
     p.set_defaults(func=_leaderboard)
+    p = sub.add_parser(
+        "reproduce",
+        help="collect, train, select and evaluate a recipe's cells (resumable)",
+        description=" ".join(
+            "collect, train, select on validation seeds and evaluate once on eval seeds every "
+            "cell (policy x dataset) of a recipe TOML; unchanged done cells are skipped, a "
+            "killed run resumes (haco_bench.reproduce)".split()
+        ),
+    )
+    p.add_argument("recipe", help="recipe TOML, e.g. leaderboards/recipes/table1.toml")
+    p.add_argument("--only", action="append", default=[], metavar="POLICY/DATA",
+                   help="run only these cells (repeatable or comma-separated)")  # fmt: skip
+    p.add_argument("--workers", type=int, default=1, help="collection and evaluation workers")
+    p.add_argument("--workdir", default=None,
+                   help="where datasets, runs and results go (default runs/reproduce/NAME)")  # fmt: skip
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_reproduce)
     return parser
 
 

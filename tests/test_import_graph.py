@@ -31,6 +31,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("collect", "eval"),
     ("serving.server",),  # haco-bench serve: loads a spec as evaluate does
     ("demo",),
+    ("reproduce",),  # haco-bench reproduce: collect, train (by name), evaluate, leaderboard
     ("cli",),
     ("haco_policy",),
 )

@@ -1,0 +1,144 @@
+"""haco-bench reproduce on a tiny recipe: every stage, skip when unchanged, resume after a
+kill, a changed cell set aside, one-line recipe errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from haco_bench import reproduce as rp
+from haco_bench.cli import main
+from haco_bench.eval.schema import load_result
+
+torch.set_num_threads(1)
+
+RECIPE = """
+name = "tiny"
+[data.cap]
+task = "UnscrewCap-v0"
+episodes = 1
+images = false
+max_steps = 12
+keep_failures = true
+
+[policies.haco]
+policy = "haco"
+steps = 2
+batch_size = 4
+config = {d_model = 32, n_layers = 2, n_heads = 2, d_haptic = 16, haptic_layers = 1, horizon = 8, rtc_max_prefix = 4, rtc_prefix = 2, execute_steps = 4, flow_steps = 2, vocab_buckets = 64}
+
+[select]
+seeds = 1
+max_steps = 4
+inference = [{}, {noise_scale = 0.5}]
+
+[evaluate]
+episodes = 1
+max_steps = 4
+"""
+
+
+def _recipe(tmp_path, text=RECIPE):
+    path = tmp_path / "tiny.toml"
+    path.write_text(text)
+    return path
+
+
+def _state(wd):
+    return json.loads((wd / "cells" / "haco__cap" / "cell.json").read_text())
+
+
+def test_a_tiny_recipe_runs_every_stage_and_skips_when_unchanged(tmp_path, capsys):
+    wd = tmp_path / "wd"
+    path = _recipe(tmp_path)
+    assert main(["reproduce", str(path), "--workdir", str(wd), "--no-progress"]) == 0
+    st = _state(wd)
+    assert st["done"] and set(st["stages"]) == set(rp.STAGES)
+    assert all(st["stages"][s]["wall_s"] >= 0 for s in rp.STAGES)
+    assert len(st["stages"]["select"]["result"]["successes"]) == 2
+    final = load_result(wd / "results" / "haco__cap.json")
+    assert final["tasks"]["HACo/UnscrewCap-v0"]["seeds"][0] == 1_000_000  # eval seeds, once
+    val = load_result(wd / "cells" / "haco__cap" / "select" / "1.json")
+    assert val["tasks"]["HACo/UnscrewCap-v0"]["seeds"][0] == rp.VALIDATION_SEED_START
+    assert val["settings"]["inference"] == {"noise_scale": 0.5}
+    assert (wd / "leaderboard.md").read_text().count("haco") >= 1
+    capsys.readouterr()
+    before = (wd / "cells" / "haco__cap" / "cell.json").read_bytes()
+    assert main(["reproduce", str(path), "--workdir", str(wd), "--no-progress"]) == 0
+    assert (wd / "cells" / "haco__cap" / "cell.json").read_bytes() == before  # skipped
+    assert "done" in capsys.readouterr().err
+    # another evaluation setting: the old cell is set aside, not deleted, and redone
+    _recipe(tmp_path, RECIPE.replace("[evaluate]\nepisodes = 1", "[evaluate]\nepisodes = 2"))
+    assert main(["reproduce", str(path), "--workdir", str(wd), "--no-progress"]) == 0
+    assert (wd / "cells" / "haco__cap.old-1" / "cell.json").read_bytes() == before
+    assert (
+        len(
+            load_result(wd / "results" / "haco__cap.json")["tasks"]["HACo/UnscrewCap-v0"][
+                "episodes"
+            ]
+        )
+        == 2
+    )
+
+
+def test_a_killed_run_resumes_where_it_stopped(tmp_path, monkeypatch):
+    wd, path = tmp_path / "wd", _recipe(tmp_path)
+    real = rp.Runner.run_eval
+    calls = []
+
+    def killed(self, *args, **kwargs):
+        calls.append(args[3])
+        if len(calls) == 2:  # the second validation candidate: killed
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(rp.Runner, "run_eval", killed)
+    with pytest.raises(KeyboardInterrupt):
+        rp.reproduce(path, workdir=wd, progress=False)
+    st = _state(wd)
+    assert not st["done"] and "train" in st["stages"] and "select" not in st["stages"]
+    trained = (wd / "cells" / "haco__cap" / "train" / "model.safetensors").stat().st_mtime_ns
+    monkeypatch.setattr(rp.Runner, "run_eval", real)
+    train_calls = []
+    monkeypatch.setattr(rp.Runner, "train", lambda *a: train_calls.append(a))
+    rp.reproduce(path, workdir=wd, progress=False)
+    assert train_calls == []  # the trained stage is not redone
+    assert _state(wd)["done"]
+    assert (
+        wd / "cells" / "haco__cap" / "train" / "model.safetensors"
+    ).stat().st_mtime_ns == trained
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("name = 'x'\n[data.a]\ntask = 'UnscrewCap-v0'\n", "needs [data.NAME] and [policies.NAME]"),
+        (RECIPE.replace('task = "UnscrewCap-v0"', 'task = "Nope-v0"'), "unknown task"),
+        (RECIPE.replace("steps = 2\n", "steps = 2\nbogus = 1\n"), "[policies.haco] needs"),
+        ("cells = [['haco', 'other']]\n" + RECIPE, "is not [policy, data]"),
+        ("name = [", "not valid TOML"),
+    ],
+)
+def test_bad_recipes_are_one_line_errors(tmp_path, capsys, text, message):
+    path = _recipe(tmp_path, text)
+    assert main(["reproduce", str(path), "--workdir", str(tmp_path / "wd")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "wd" / "cells").exists()
+
+
+def test_only_names_cells_of_the_recipe(tmp_path, capsys):
+    path = _recipe(tmp_path)
+    assert main(["reproduce", str(path), "--only", "haco/book", "--workdir", str(tmp_path)]) == 2
+    assert "not cells of" in capsys.readouterr().err
+
+
+def test_the_committed_table1_recipe_loads():
+    r = rp.load_recipe(rp.Path(__file__).resolve().parents[1] / "leaderboards/recipes/table1.toml")
+    assert len(r.cells) == 25 and {c.policy for c in r.cells} == {
+        "haco", "groot", "groot-tactile", "vitacformer", "trex"
+    }  # fmt: skip
+    assert len({json.dumps(p, sort_keys=True) for p in
+                ({k: v for k, v in q.items() if k != "policy"} for q in r.policies.values())}) == 1  # fmt: skip
