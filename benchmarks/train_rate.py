@@ -4,7 +4,9 @@ and in an earlier commit measured in the same run, as ratios (issue 30's yardsti
     python benchmarks/train_rate.py --dataset DS [--policy haco] [--batch-size 32]
         [--steps 20] [--rounds 2] [--reference REV | --no-reference] [--threads 2]
 
-- decode: `TrainingWindows` over DS (every episode decoded into memory), seconds;
+- decode: `TrainingWindows` over DS (every episode decoded into memory), seconds, cold;
+- reuse: the same for the next training on DS (the decoded-windows cache where the code
+  has one, `haco_policy.haco.window_cache`; a full decode where it has not);
 - sample: ms to draw one training batch from the decoded windows;
 - train: steps/s of the real training loop (`haco_policy.train.train`: sampling, forward,
   backward, clipping, AdamW, EMA) by its own clock (the checkpoint's ``wall_s``), from a
@@ -43,9 +45,15 @@ def measure(dataset: str, policy: str, batch: int, steps: int, warm: int) -> dic
     """One round of the three figures, in this process (its code: whatever is imported)."""
     ds = open_datasets(dataset)
     cfg = resolve_config(None, ds, policy)
+    os.environ["HACO_WINDOWS_CACHE"] = "0"  # a cold decode
     t0 = time.perf_counter()
     windows = TrainingWindows(ds, cfg, progress=False)
     decode_s = time.perf_counter() - t0
+    os.environ.pop("HACO_WINDOWS_CACHE")
+    TrainingWindows(ds, cfg, progress=False)  # where there is a cache: fills it
+    t0 = time.perf_counter()
+    TrainingWindows(ds, cfg, progress=False)  # and reads it back
+    reuse_s = time.perf_counter() - t0
     rng = np.random.default_rng(0)
     windows.sample(batch, rng)
     t0 = time.perf_counter()
@@ -60,6 +68,7 @@ def measure(dataset: str, policy: str, batch: int, steps: int, warm: int) -> dic
             walls.append(json.loads((Path(out) / "config.json").read_text())["extra"]["wall_s"])
     return {
         "decode_s": decode_s,
+        "reuse_s": reuse_s,
         "sample_ms": sample_ms,
         "steps_per_s": steps / max(walls[1] - walls[0], 1e-9),
     }
@@ -139,7 +148,12 @@ def main() -> None:
           f"median of {args.rounds} rounds, {torch.get_num_threads()} torch threads, "
           f"{ds.num_episodes} episodes in {args.dataset}")  # fmt: skip
     print(f"{'figure':12s} {'here':>10s}" + (f" {'reference':>10s} {'ratio':>7s}" if there else ""))
-    for key, unit in (("decode_s", "s"), ("sample_ms", "ms"), ("steps_per_s", "/s")):
+    for key, unit in (
+        ("decode_s", "s"),
+        ("reuse_s", "s"),
+        ("sample_ms", "ms"),
+        ("steps_per_s", "/s"),
+    ):
         line = f"{key:12s} {med[key]:10.3f}"
         if there:
             ref_med = float(np.median([r[key] for r in there]))

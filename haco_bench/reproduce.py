@@ -39,7 +39,7 @@ from typing import Any
 
 import haco_bench
 from haco_bench.collect.runner import collect
-from haco_bench.data.layout import atomic_write_json
+from haco_bench.data.layout import atomic_write_json, content_hash
 from haco_bench.errors import HacoError, one_line
 from haco_bench.eval import leaderboard
 from haco_bench.eval.runner import evaluate
@@ -139,21 +139,6 @@ def code_hash() -> str:
     return "sha256:" + h.hexdigest()
 
 
-def dataset_hash(root: Path) -> str:
-    """sha256 of a dataset's metadata (info, stats and episode tables: their rows carry
-    every episode's checksum), the collection state and the last run's provenance aside."""
-    h = hashlib.sha256()
-    for f in sorted((root / "meta").rglob("*")):
-        if not f.is_file() or f.name == "collect_state.json":
-            continue
-        data = f.read_bytes()
-        if f.name == "info.json":  # its provenance says when the last collect ran
-            info = {k: v for k, v in json.loads(data).items() if k != "provenance"}
-            data = json.dumps(info, sort_keys=True).encode()
-        h.update(f.relative_to(root).as_posix().encode() + b"\0" + data)
-    return "sha256:" + h.hexdigest()
-
-
 def _entry(target: str) -> Any:
     module, _, name = target.partition(":")
     return getattr(importlib.import_module(module), name)
@@ -202,7 +187,7 @@ class Runner:
         r = self.recipe
         return {
             "data": r.data[cell.data], "policy": r.policies[cell.policy], "select": r.select,
-            "evaluate": r.evaluate, "dataset": dataset_hash(data), "code": self.code,
+            "evaluate": r.evaluate, "dataset": content_hash(data), "code": self.code,
         }  # fmt: skip
 
     def run_cell(self, cell: Cell) -> dict[str, Any]:

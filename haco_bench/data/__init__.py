@@ -12,6 +12,7 @@ from haco_bench.data.features import (
     feature_key,
     step_frame,
 )
+from haco_bench.data.layout import content_hash
 from haco_bench.data.reader import Dataset, load_dataset
 from haco_bench.data.repair import Repaired, repair_dataset
 from haco_bench.data.stats import STAT_NAMES
@@ -28,6 +29,7 @@ __all__ = [
     "DatasetWriter",
     "Repaired",
     "build_features",
+    "content_hash",
     "feature_key",
     "load_dataset",
     "repair_dataset",

@@ -118,3 +118,21 @@ def set_aside(root: Path, path: Path, *, copy: bool = False) -> Path:
     else:
         os.replace(path, dest)
     return dest
+
+
+def content_hash(root: str | Path) -> str:
+    """sha256 of a dataset's metadata (info, stats, tasks and the episode tables, whose
+    rows carry every episode's checksum): it changes whenever an episode does. The
+    collection state and the last run's provenance, which change with every resume, are
+    left out."""
+    root = Path(root)
+    h = hashlib.sha256()
+    for f in sorted((root / "meta").rglob("*")):
+        if not f.is_file() or f.name == "collect_state.json":
+            continue
+        data = f.read_bytes()
+        if f.name == "info.json":
+            info = {k: v for k, v in json.loads(data).items() if k != "provenance"}
+            data = json.dumps(info, sort_keys=True).encode()
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + data)
+    return "sha256:" + h.hexdigest()

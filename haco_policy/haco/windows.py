@@ -39,6 +39,7 @@ from tqdm import tqdm
 from haco_bench.data import Dataset, DatasetUnion, feature_key
 from haco_bench.data.features import EXECUTED_KEY
 from haco_bench.spaces import ARM_POS, EE_POS_STATE, HAND_ACTION
+from haco_policy.haco import window_cache
 from haco_policy.haco.config import INTENT_DIM, HacoConfig
 from haco_policy.haco.contact import contact_features
 from haco_policy.haco.inputs import (
@@ -70,6 +71,21 @@ class TrainingWindows:
         if not decision_weight >= 1.0:
             raise ValueError(f"decision_weight must be >= 1, got {decision_weight!r}")
         self.config = config
+        cached = window_cache.load(dataset, config, decision_weight)
+        if cached is not None:  # decoded before, from the same data by the same code
+            self.__dict__.update(cached)
+            return
+        self._decode(dataset, config, progress, decision_weight)
+        window_cache.save(dataset, config, decision_weight, self._state())
+
+    STATE = ("frames", "end", "stats", "ref", "inputs", "target", "images", "instruction",
+             "decision", "decision_weight", "decision_share", "_cdf")  # fmt: skip
+
+    def _state(self) -> dict:
+        """What decoding made (`window_cache` keeps it)."""
+        return {k: getattr(self, k) for k in self.STATE}
+
+    def _decode(self, dataset, config, progress: bool, decision_weight: float) -> None:
         total = len(dataset)
         feats = dataset.features
         shape = lambda key: (total, *feats[key]["shape"])  # noqa: E731
