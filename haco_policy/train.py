@@ -254,12 +254,33 @@ def run_training(args: TrainArgs) -> Path:
                 "init": run.record["init"], "new_lr_scale": a.new_lr_scale,
                 "added": sorted(run.added), "policy": a.policy,
                 "segments": run.record["segments"], "smooth": smooth, "wall_s": wall_s,
+                "last_logs": logs,
             }  # fmt: skip
             extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run.record,
                      "wall_s": wall_s}  # fmt: skip
             write_checkpoint(run, state, ema_model if ema_model is not None else model, extra)
     bar.close()
+    if run.start >= a.steps and checkpoint_step(run.out) != run.start:
+        # killed after the last step's train_state.pt and before its checkpoint: write
+        # that checkpoint now, from the state (the weights prepare loaded from it)
+        saved = load_state(run.state_path)
+        extra = {"step": run.start, "loss": saved.get("smooth"),
+                 "last_logs": saved.get("last_logs", {}), "train": run.record,
+                 "wall_s": saved.get("wall_s", 0.0)}  # fmt: skip
+        final = ema_model if ema_model is not None else model
+        try:
+            checkpoint.save(run.out, final, run.cfg, run.windows.stats, extra)
+        except OSError as err:
+            raise TrainError(f"cannot write the run directory {run.out}: {one_line(err)}") from None
     return run.out
+
+
+def checkpoint_step(out: Path) -> int | None:
+    """The step of the inference checkpoint in ``out`` (None if it has none)."""
+    try:
+        return int(json.loads((out / checkpoint.CONFIG_FILE).read_text())["extra"]["step"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def write_checkpoint(

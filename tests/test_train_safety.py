@@ -72,6 +72,36 @@ def test_an_interrupted_run_resumes_bit_for_bit_with_its_smoothed_loss(
     ]  # fmt: skip
 
 
+def test_a_kill_between_the_last_state_and_its_checkpoint_is_mended_on_resume(
+    tiny_dataset, tmp_path, monkeypatch
+):
+    """Killed after the last step's train_state.pt and before its checkpoint: the resume,
+    with no step left to train, writes that checkpoint, equal to the uninterrupted run's."""
+    kw = dict(KW, steps=4, checkpoint_every=2, ema=0.9)
+    whole = train(tiny_dataset, tmp_path / "whole", **kw)
+
+    def killed_on_the_last(out, model, cfg, stats, extra):
+        if extra["step"] == 4:
+            raise KeyboardInterrupt
+        save(out, model, cfg, stats, extra)
+
+    save = train_mod.checkpoint.save
+    monkeypatch.setattr(train_mod.checkpoint, "save", killed_on_the_last)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_dataset, tmp_path / "cut", **kw)
+    monkeypatch.undo()
+    cut = tmp_path / "cut"
+    assert state(cut)["step"] == 4 and extra(cut)["step"] == 2  # the stale checkpoint
+    train(tiny_dataset, cut, resume=True, **kw)
+    a, b = extra(whole), extra(cut)
+    assert b["step"] == 4 and a["loss"] == b["loss"] and a["last_logs"] == b["last_logs"]
+    assert a["train"] == b["train"] and a["wall_s"] > 0 and b["wall_s"] > 0
+    assert (
+        load_file(whole / "model.safetensors").keys() == load_file(cut / "model.safetensors").keys()
+    )
+    assert same(load_file(whole / "model.safetensors"), load_file(cut / "model.safetensors"))
+
+
 @pytest.fixture(scope="module")
 def four_steps(tiny_dataset, tmp_path_factory):
     """A 4-step run of ``KW`` (no EMA): copy it before resuming it."""
