@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
-import importlib
 import inspect
 import sys
 import textwrap
@@ -28,14 +27,10 @@ from haco_bench.errors import HacoError
 from haco_bench.eval import evaluate, leaderboard
 from haco_bench.eval.report import format_table
 from haco_bench.eval.runner import EvalArgs
+from haco_bench.policies import TRAIN_ARGS, TRAIN_RUN, entry_point
 from haco_bench.registration import registered_tasks, resolve_task
 from haco_bench.reproduce import reproduce
 from haco_bench.serving.server import ServeArgs, serve
-
-# The trainer lives in the policy package, reached through string entry points so that
-# haco_bench never imports haco_policy (and `haco-bench --help` never loads torch).
-TRAIN_ARGS = "haco_policy.train:TrainArgs"
-TRAIN_RUN = "haco_policy.train:run_training"
 
 
 # ------------------------------------------------------------- dataclass -> flags
@@ -157,11 +152,6 @@ def to_argv(args: Any) -> list[str]:
     return out
 
 
-def _entry(target: str) -> Any:
-    module, _, name = target.partition(":")
-    return getattr(importlib.import_module(module), name)
-
-
 # ------------------------------------------------------------------------ commands
 def _list_envs(args: argparse.Namespace) -> int:
     for env_id, info in registered_tasks().items():
@@ -211,7 +201,7 @@ def _serve(args: ServeArgs) -> int:
 
 
 def _train(args: Any) -> int:
-    print(_entry(TRAIN_RUN)(args))
+    print(entry_point(TRAIN_RUN)(args))
     return 0
 
 
@@ -270,7 +260,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     )  # fmt: skip
     train_help = "train a policy on a dataset (haco-bench train --help)"
     if list(argv[:1]) == ["train"]:
-        _dataclass_command(sub, "train", _entry(TRAIN_ARGS), _train, train_help)
+        _dataclass_command(sub, "train", entry_point(TRAIN_ARGS), _train, train_help)
     else:
         sub.add_parser("train", help=train_help, add_help=False)
     _dataclass_command(

@@ -131,6 +131,15 @@ CHECKPOINT_LOADERS = {
     "trex": "haco_policy.baselines.trex:load",
 }
 FACTORY_KWARGS = ("observation_space", "action_space", "device")
+# the trainer, reached by name (haco_bench never imports haco_policy; --help never loads torch)
+TRAIN_ARGS = "haco_policy.train:TrainArgs"
+TRAIN_RUN = "haco_policy.train:run_training"
+
+
+def entry_point(target: str) -> Any:
+    """The object a ``"module:name"`` string names (imported on first use)."""
+    module, _, name = target.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def _is_path(spec: str) -> bool:
@@ -160,9 +169,8 @@ def checkpoint_config(path: str | Path) -> dict:
 
 
 def _import(target: str, spec: str):
-    module, _, name = target.partition(":")
     try:
-        return getattr(importlib.import_module(module), name)
+        return entry_point(target)
     except (ImportError, AttributeError) as err:
         raise PolicyLoadError(f"cannot import policy factory {spec!r}: {err}") from None
 

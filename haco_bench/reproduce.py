@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import importlib.util
 import json
 import shutil
@@ -43,11 +42,10 @@ from haco_bench.data.layout import atomic_write_json, content_hash
 from haco_bench.errors import HacoError, one_line
 from haco_bench.eval import leaderboard
 from haco_bench.eval.runner import evaluate
+from haco_bench.policies import TRAIN_ARGS, TRAIN_RUN, entry_point
 from haco_bench.registration import env_id, resolve_task
 from haco_bench.tasks.spec import VALIDATION_SEED_START
 
-TRAIN_ARGS = "haco_policy.train:TrainArgs"  # haco_bench reaches haco_policy by name only
-TRAIN_RUN = "haco_policy.train:run_training"
 DATA_KEYS = {"task", "episodes", "images", "image_size", "seed_start", "noise", "max_steps",
              "keep_failures"}  # fmt: skip
 TRAIN_KEYS = {"policy", "steps", "batch_size", "lr", "weight_decay", "warmup", "grad_clip",
@@ -139,11 +137,6 @@ def code_hash() -> str:
     return "sha256:" + h.hexdigest()
 
 
-def _entry(target: str) -> Any:
-    module, _, name = target.partition(":")
-    return getattr(importlib.import_module(module), name)
-
-
 class Runner:
     def __init__(self, recipe: Recipe, workdir: Path, workers: int, progress: bool) -> None:
         self.recipe, self.workdir, self.workers, self.progress = recipe, workdir, workers, progress
@@ -163,9 +156,9 @@ class Runner:
 
     def train(self, cell: Cell, data: Path, out: Path) -> None:
         p = self.recipe.policies[cell.policy]
-        args = _entry(TRAIN_ARGS)(dataset=str(data), out=str(out), progress=self.progress,
+        args = entry_point(TRAIN_ARGS)(dataset=str(data), out=str(out), progress=self.progress,
                                   resume=(out / "train_state.pt").exists(), **p)  # fmt: skip
-        _entry(TRAIN_RUN)(args)
+        entry_point(TRAIN_RUN)(args)
 
     def run_eval(self, ckpt: Path, task: str, episodes: int, seed: int | None, out: Path,
                  inference: dict, name: str, max_steps: int | None) -> dict:  # fmt: skip

@@ -256,22 +256,13 @@ def run_training(args: TrainArgs) -> Path:
                 "segments": run.record["segments"], "smooth": smooth, "wall_s": wall_s,
                 "last_logs": logs,
             }  # fmt: skip
-            extra = {"step": done, "loss": smooth, "last_logs": logs, "train": run.record,
-                     "wall_s": wall_s}  # fmt: skip
-            write_checkpoint(run, state, ema_model if ema_model is not None else model, extra)
+            write_checkpoint(run, state, ema_model if ema_model is not None else model)
     bar.close()
     if run.start >= a.steps and checkpoint_step(run.out) != run.start:
         # killed after the last step's train_state.pt and before its checkpoint: write
         # that checkpoint now, from the state (the weights prepare loaded from it)
-        saved = load_state(run.state_path)
-        extra = {"step": run.start, "loss": saved.get("smooth"),
-                 "last_logs": saved.get("last_logs", {}), "train": run.record,
-                 "wall_s": saved.get("wall_s", 0.0)}  # fmt: skip
         final = ema_model if ema_model is not None else model
-        try:
-            checkpoint.save(run.out, final, run.cfg, run.windows.stats, extra)
-        except OSError as err:
-            raise TrainError(f"cannot write the run directory {run.out}: {one_line(err)}") from None
+        write_checkpoint(run, load_state(run.state_path), final, state_written=True)
     return run.out
 
 
@@ -284,12 +275,17 @@ def checkpoint_step(out: Path) -> int | None:
 
 
 def write_checkpoint(
-    run: Run, state: dict[str, Any], model: torch.nn.Module, extra: dict[str, Any]
+    run: Run, state: dict[str, Any], model: torch.nn.Module, state_written: bool = False
 ) -> None:
-    """``train_state.pt``, then the inference checkpoint (``model``'s weights), each written
-    atomically; TrainError in one line if the run directory cannot be written."""
+    """``train_state.pt`` (unless ``state_written``), then the inference checkpoint
+    (``model``'s weights; its ``extra`` from the state), each written atomically;
+    TrainError in one line if the run directory cannot be written."""
+    extra = {"step": state["step"], "loss": state.get("smooth"),
+             "last_logs": state.get("last_logs", {}), "train": run.record,
+             "wall_s": state.get("wall_s", 0.0)}  # fmt: skip
     try:
-        save_state(run.state_path, state)
+        if not state_written:
+            save_state(run.state_path, state)
         checkpoint.save(run.out, model, run.cfg, run.windows.stats, extra)
     except OSError as err:
         raise TrainError(f"cannot write the run directory {run.out}: {one_line(err)}") from None

@@ -102,8 +102,10 @@ class ArmIK:
         H.flat[:: H.shape[0] + 1] += self.damping + mu
         G, h = [], []
         for limit in self.limits:
-            con = self._velocity_rows(step) if limit is self._vel_limit else None
-            con = con or limit.compute_qp_inequalities(cfg, step)
+            if limit is self._vel_limit:
+                con = self._velocity_rows(step)
+            else:
+                con = limit.compute_qp_inequalities(cfg, step)
             if not con.inactive:
                 G.append(con.G)
                 h.append(con.h)

@@ -63,8 +63,11 @@ def fingertip_wrench(
     return out
 
 
-def pad_grid(half_length_m: float, half_width_m: float, res: int) -> tuple[np.ndarray, np.ndarray]:
-    """Cell centres (u along the pad x, v along pad y) of a res x res grid, in metres."""
+def pad_grid(
+    half_length_m: float | np.ndarray, half_width_m: float | np.ndarray, res: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cell centres (u along the pad x, v along pad y) of a res x res grid, in metres; with
+    (k, 1) half sizes, the (k, R) grids of k pads."""
     u = (np.arange(res) + 0.5) / res * 2 * half_length_m - half_length_m
     v = (np.arange(res) + 0.5) / res * 2 * half_width_m - half_width_m
     return u, v
@@ -117,10 +120,8 @@ def deformation_maps(
     sites = pad_site_ids[pad]
     rot = data.site_xmat[sites].reshape(-1, 3, 3)
     local = np.einsum("kji,kj->ki", rot, data.contact.pos[ids] - data.site_xpos[sites])
-    # each contact's pad grid (`pad_grid` of its pad), (k, R)
-    half_u, half_v = pad_half_length_m[pad][:, None], pad_radius_m[pad][:, None]
-    base = (np.arange(res) + 0.5) / res * 2
-    u, v = base * half_u - half_u, base * half_v - half_v
+    # each contact's pad grid, (k, R)
+    u, v = pad_grid(pad_half_length_m[pad][:, None], pad_radius_m[pad][:, None], res)
     cell = np.maximum(u[:, 1] - u[:, 0], v[:, 1] - v[:, 0])
     a2 = np.maximum(pad_radius_m[pad] * depth, cell**2)
     rho2 = (u[:, :, None] - local[:, 0, None, None]) ** 2 + (

@@ -74,11 +74,11 @@ def _flatten(state: dict[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, An
     return arrays, meta
 
 
-def load(dataset: Any, config: Any, decision_weight: float) -> dict[str, Any] | None:
-    """The saved windows state, or None (no cache, another key, a damaged entry)."""
+def load(path: Path) -> dict[str, Any] | None:
+    """The windows state saved at ``path`` (a `cache_dir`), or None (no cache, a damaged
+    entry, the cache turned off)."""
     if not _enabled():
         return None
-    path = cache_dir(dataset, config, decision_weight)
     try:
         meta = json.loads((path / "meta.json").read_text())
         if meta.get("format") != FORMAT:
@@ -93,13 +93,10 @@ def load(dataset: Any, config: Any, decision_weight: float) -> dict[str, Any] | 
         return None
 
 
-def save(dataset: Any, config: Any, decision_weight: float, state: dict[str, Any]) -> None:
-    """Write ``state`` (arrays, dicts of arrays, numbers, None) under its key; a failure to
-    write leaves no partial entry and is not an error."""
-    if not _enabled():
-        return
-    path = cache_dir(dataset, config, decision_weight)
-    if path.exists():
+def save(path: Path, state: dict[str, Any]) -> None:
+    """Write ``state`` (arrays, dicts of arrays, numbers, None) at ``path`` (a `cache_dir`);
+    a failure to write leaves no partial entry and is not an error."""
+    if not _enabled() or path.exists():
         return
     tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
     try:

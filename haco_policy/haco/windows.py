@@ -71,12 +71,13 @@ class TrainingWindows:
         if not decision_weight >= 1.0:
             raise ValueError(f"decision_weight must be >= 1, got {decision_weight!r}")
         self.config = config
-        cached = window_cache.load(dataset, config, decision_weight)
+        cache = window_cache.cache_dir(dataset, config, decision_weight)
+        cached = window_cache.load(cache)
         if cached is not None:  # decoded before, from the same data by the same code
             self.__dict__.update(cached)
             return
         self._decode(dataset, config, progress, decision_weight)
-        window_cache.save(dataset, config, decision_weight, self._state())
+        window_cache.save(cache, self._state())
 
     STATE = ("frames", "end", "stats", "ref", "inputs", "target", "images", "instruction",
              "decision", "decision_weight", "decision_share", "_cdf")  # fmt: skip
