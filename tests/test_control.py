@@ -58,15 +58,21 @@ def test_rot6d_degenerate_returns_none(r6: np.ndarray) -> None:
 
 
 # ------------------------------------------------------------------------------- IK
+def _rotation_angle(r_a: np.ndarray, r_b: np.ndarray) -> float:
+    """Angle (rad) of the rotation taking r_b to r_a."""
+    qa, qb, v = np.zeros(4), np.zeros(4), np.zeros(3)
+    mujoco.mju_mat2Quat(qa, np.ravel(r_a))
+    mujoco.mju_mat2Quat(qb, np.ravel(r_b))
+    mujoco.mju_subQuat(v, qa, qb)
+    return float(np.linalg.norm(v))
+
+
 def _pose_error(ik: ArmIK, targets) -> list[tuple[float, float]]:
     """(position error mm, rotation error deg) of each EE site against its target."""
-    out = []
-    for pose, (pos, rot) in zip(ik.ee_poses(), targets, strict=False):
-        err_rot = (pose.rotation().inverse() @ mink.SO3.from_matrix(rot)).log()
-        out.append(
-            (np.linalg.norm(pose.translation() - pos) * 1e3, np.degrees(np.linalg.norm(err_rot)))
-        )
-    return out
+    return [
+        (np.linalg.norm(p - pos) * 1e3, np.degrees(_rotation_angle(r, rot)))
+        for (p, r), (pos, rot) in zip(ik.ee_poses(), targets, strict=True)
+    ]
 
 
 def _rot_about(axis, angle: float) -> np.ndarray:
@@ -83,16 +89,16 @@ def test_ik_tracks_reachable_target_within_limits() -> None:
     start = ik.ee_poses()
     offsets = ([0.08, -0.06, -0.12], [0.10, 0.08, -0.05])
     targets = [
-        (p.translation() + dp, p.rotation().as_matrix() @ _rot_about(ax, 0.4))
-        for p, dp, ax in zip(start, offsets, ([0, 0, 1], [1, 1, 0]), strict=False)
+        (p + dp, r @ _rot_about(ax, 0.4))
+        for (p, r), dp, ax in zip(start, offsets, ([0, 0, 1], [1, 1, 0]), strict=True)
     ]
     lo, hi = ik.model.jnt_range[:, 0], ik.model.jnt_range[:, 1]
-    q_prev = ik.configuration.q.copy()
+    q_prev = ik.q.copy()
     steps = []
     for _ in range(40):
         q_arm = ik.solve(targets)
-        q = ik.configuration.q
-        np.testing.assert_array_equal(q_arm, q[ik._qadr])
+        q = ik.q
+        np.testing.assert_array_equal(q_arm, q)
         steps.append(np.abs(q - q_prev).max())
         q_prev = q.copy()
         assert np.all(q >= lo - 1e-9) and np.all(q <= hi + 1e-9)
@@ -129,33 +135,98 @@ def test_ik_respects_joint_limit_when_target_lies_beyond() -> None:
     assert q[C.ARM_JOINT_NAMES.index("left_elbow")] > limit - 0.02  # pressed against it
 
 
-def test_ee_site_jacobian_matches_finite_differences() -> None:
-    """mink's body Jacobian of each EE site vs. log(T(q)^-1 T(q + h e_i)) / h (central)."""
+def test_ik_pose_error_moves_with_its_jacobian() -> None:
+    """The IK's pose error e(q) = [p* − p, log(R* Rᵀ)] and its Jacobian: moving joint i by
+    ±h changes e by ∓J[:, i]·h (central differences; the rotation part in world axes)."""
     ik = ArmIK(dt=DT)
     rng = np.random.default_rng(3)
-    q = np.array(C.ARM_HOME * 2) + rng.uniform(-0.4, 0.4, 12)
-    ik.reset(q)
-    cfg = ik.configuration
-    q0 = cfg.q.copy()
+    q0 = np.array(C.ARM_HOME * 2) + rng.uniform(-0.4, 0.4, 12)
+    ik.reset(q0)
+    targets = [(p + [0.01, -0.02, 0.01], r @ _rot_about([1, 2, 0], 0.1)) for p, r in ik.ee_poses()]
+    jac = ik._residual(targets)[0].copy()
     h = 1e-6
-    for site in C.EE_SITES:
-        cfg.update(q0)
-        jac = cfg.get_frame_jacobian(site, "site")  # (6, nv): linear, angular; site frame
-        t0 = cfg.get_transform_frame_to_world(site, "site")
-        fd = np.zeros_like(jac)
-        for i in range(model_nv := ik.model.nv):
-            e = np.zeros(model_nv)
-            e[i] = h
-            cfg.update(q0 + e)
-            tp = cfg.get_transform_frame_to_world(site, "site")
-            cfg.update(q0 - e)
-            tm = cfg.get_transform_frame_to_world(site, "site")
-            fd[:, i] = ((t0.inverse() @ tp).log() - (t0.inverse() @ tm).log()) / (2 * h)
-        np.testing.assert_allclose(jac, fd, atol=1e-6)
-        # Each arm's site depends on its own six joints only.
-        other = slice(6, 12) if site.startswith("left") else slice(0, 6)
-        np.testing.assert_array_equal(jac[:, other], 0.0)
-    cfg.update(q0)
+    fd = np.zeros_like(jac)
+    for i in range(12):
+        ik.reset(q0 + h * np.eye(12)[i])
+        e_plus = ik._residual(targets)[1].copy()
+        ik.reset(q0 - h * np.eye(12)[i])
+        fd[:, i] = -(e_plus - ik._residual(targets)[1]) / (2 * h)
+    # exact in position; the rotation error's derivative is J_ω up to O(|log(R* Rᵀ)|)
+    np.testing.assert_allclose(jac[[0, 1, 2, 6, 7, 8]], fd[[0, 1, 2, 6, 7, 8]], atol=1e-6)
+    np.testing.assert_allclose(jac[[3, 4, 5, 9, 10, 11]], fd[[3, 4, 5, 9, 10, 11]], atol=0.06)
+    np.testing.assert_array_equal(jac[:6, 6:], 0.0)  # each arm's site: its own six joints
+    np.testing.assert_array_equal(jac[6:, :6], 0.0)
+
+
+def _mink_step(q0: np.ndarray, targets, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """mink 1.3's differential IK step with the costs and limits ArmIK states, from q0:
+    (Δq, and the collision limit's active rows G, h)."""
+    model = ArmIK(dt=dt).model
+    cfg = mink.Configuration(model, q0)
+    tasks = []
+    for site, (pos, rot) in zip(C.EE_SITES, targets, strict=True):
+        task = mink.FrameTask(
+            site, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3
+        )
+        task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot), pos))
+        tasks.append(task)
+    posture = mink.PostureTask(model, cost=1e-3)
+    posture.set_target(q0)
+    links = {
+        s: [f"{s}_{b}_geom0" for b in ("upper_arm_link", "forearm_link", "wrist_1_link",
+                                        "wrist_2_link", "wrist_3_link")]
+        for s in C.SIDES
+    }  # fmt: skip
+    collision = mink.CollisionAvoidanceLimit(
+        model,
+        [(links["left"], ["table"]), (links["right"], ["table"]), (links["left"], links["right"])],
+        minimum_distance_from_collisions=0.02,
+        collision_detection_distance=0.08,
+    )
+    limits = [
+        mink.ConfigurationLimit(model),
+        mink.VelocityLimit(model, {j: C.ARM_MAX_SPEED for j in C.ARM_JOINT_NAMES}),
+        collision,
+    ]
+    v = mink.solve_ik(cfg, [*tasks, posture], dt, "daqp", damping=1e-3, limits=limits)
+    rows = collision.compute_qp_inequalities(cfg, dt)
+    active = np.isfinite(rows.h)
+    return v * dt, rows.G[active], rows.h[active]
+
+
+def _sorted_rows(G: np.ndarray, h: np.ndarray) -> np.ndarray:
+    rows = np.column_stack([h, G])
+    return rows[np.lexsort(rows.T[::-1])]
+
+
+def test_ik_step_is_minks_to_first_order_in_the_error() -> None:
+    """Against mink's FrameTask/PostureTask QP with the same limits: the collision rows
+    are the same rows (also on states where links nearly touch or overlap), and the step
+    agrees to within a fraction of it that shrinks with the pose error (ArmIK's decoupled
+    error and mink's SE(3) logarithm differ at second order)."""
+    ik = ArmIK(dt=DT)
+    rng = np.random.default_rng(1)
+    worst = {0.001: 0.0, 0.01: 0.0}
+    with_rows = 0
+    for _ in range(100):
+        q0 = np.array(C.ARM_HOME * 2) + rng.uniform(-1.0, 1.0, 12)
+        for scale in worst:
+            ik.reset(q0)
+            targets = [
+                (p + rng.normal(0, scale, 3), r @ _rot_about(rng.normal(size=3), 2 * scale))
+                for p, r in ik.ee_poses()
+            ]
+            G, h = ik._collision_rows(DT)
+            dq_ref, G_ref, h_ref = _mink_step(q0, targets, DT)
+            np.testing.assert_allclose(_sorted_rows(G, h), _sorted_rows(G_ref, h_ref), atol=1e-9)
+            with_rows += h.size > 0
+            dq = ik.solve(targets) - q0
+            rel = np.linalg.norm(dq - dq_ref) / np.linalg.norm(dq_ref)
+            worst[scale] = max(worst[scale], rel)
+    assert with_rows >= 10  # the collision rows were exercised
+    print(f"rows on {with_rows} states; worst relative step difference {worst}")
+    assert worst[0.001] < 0.005 and worst[0.01] < 0.05
+    assert worst[0.001] < worst[0.01] / 4  # the difference is second order
 
 
 def test_ik_model_kinematics_match_full_robot() -> None:
@@ -213,7 +284,7 @@ def _snapshot(env: HACoEnv) -> tuple[np.ndarray, ...]:
     state = np.empty(size)
     mujoco.mj_getState(m, d, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
     return (
-        state, d.ctrl.copy(), env.ik.configuration.q.copy(), *[r.copy() for r in env._rot_targets],
+        state, d.ctrl.copy(), env.ik.q.copy(), *[r.copy() for r in env._rot_targets],
         env.haptics.wrench_hist.array(), env.haptics.torque_hist.array(), d.qacc_warmstart.copy(),
     )  # fmt: skip
 

@@ -6,8 +6,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from haco_bench.envs.base import HACoEnv
+from haco_bench.expert import scripted_plan
 from haco_bench.sensing import (
     History,
+    Pads,
     deformation_map,
     deformation_maps,
     fingertip_wrench,
@@ -98,11 +101,13 @@ def _press_model(
     return spec.compile()
 
 
-def _pads(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+def _pads(model: mujoco.MjModel) -> Pads:
     pad_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
     pad_of_geom[model.geom("pad").id] = 0
     pad_of_geom[model.geom("idle_pad").id] = 1
-    return pad_of_geom, np.array([model.site("pad_site").id, model.site("idle_site").id])
+    sites = np.array([model.site("pad_site").id, model.site("idle_site").id])
+    # as HapticSuite: the capsule's half length with its caps
+    return Pads(pad_of_geom, sites, np.full(2, H_PAD + R_PAD), np.full(2, R_PAD))
 
 
 def _press(model: mujoco.MjModel, push_n: float, settle_s: float = 1.0) -> mujoco.MjData:
@@ -120,14 +125,14 @@ def _press(model: mujoco.MjModel, push_n: float, settle_s: float = 1.0) -> mujoc
 def test_pad_wrench_reads_known_normal_force(surface: str, push_n: float) -> None:
     model = _press_model(surface)
     data = _press(model, push_n)
-    pad_of_geom, sites = _pads(model)
+    pads = _pads(model)
     pad_geom = model.geom("pad").id
     touching = [pad_geom in data.contact.geom[i] for i in range(data.ncon)]
     assert data.ncon > 0 and all(touching)
     order = data.contact.geom[0].tolist()
     assert order == ([pad_geom, 0] if surface == "box" else [0, pad_geom])  # both sign branches
 
-    w = fingertip_wrench(model, data, pad_of_geom, sites)  # (2, 6)
+    w = fingertip_wrench(model, data, pads)  # (2, 6)
     expected = PAD_MASS * G + push_n
     assert w.shape == (2, 6)
     assert w[0, 2] == pytest.approx(expected, rel=0.05)  # the pad pushes along its +z
@@ -143,8 +148,8 @@ def test_pad_wrench_in_rotated_site_frame(phi: float) -> None:
     c, s = np.cos(np.pi + phi), np.sin(np.pi + phi)
     model = _press_model(site_quat=_quat([[1, 0, 0], [0, c, -s], [0, s, c]]))
     data = _press(model, 5.0)
-    pad_of_geom, sites = _pads(model)
-    w = fingertip_wrench(model, data, pad_of_geom, sites)[0]
+    pads = _pads(model)
+    w = fingertip_wrench(model, data, pads)[0]
     weight = PAD_MASS * G + 5.0
     np.testing.assert_allclose(
         w[:3], [0.0, weight * np.sin(phi), weight * np.cos(phi)], rtol=0.02, atol=1e-3
@@ -157,8 +162,8 @@ def test_pad_torque_is_lever_times_force(surface: str) -> None:
     d = 0.004
     model = _press_model(surface, site_pos=(d, 0.0, 0.0))
     data = _press(model, 10.0)
-    pad_of_geom, sites = _pads(model)
-    w = fingertip_wrench(model, data, pad_of_geom, sites)[0]
+    pads = _pads(model)
+    w = fingertip_wrench(model, data, pads)[0]
     fz = PAD_MASS * G + 10.0
     assert w[2] == pytest.approx(fz, rel=0.05)
     # arm = contact − site = (−d, 0, a_z) in the pad frame; τ = arm × (0, 0, Fz) = (0, d Fz, 0).
@@ -171,10 +176,7 @@ RES = 16
 
 
 def _maps(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
-    pad_of_geom, sites = _pads(model)
-    radius = np.full(2, R_PAD)
-    half = np.full(2, H_PAD + R_PAD)  # as HapticSuite: the capsule's half length with caps
-    return deformation_maps(data, pad_of_geom, sites, half, radius, RES)
+    return deformation_maps(data, _pads(model), RES)
 
 
 def _single_contact(model: mujoco.MjModel, data: mujoco.MjData) -> tuple[np.ndarray, float]:
@@ -375,3 +377,37 @@ def test_history_fill_and_push_oldest_first() -> None:
     np.testing.assert_array_equal(h.array()[-1], [4, -4])
     h.fill(np.array([0.5, 0.5]))
     np.testing.assert_array_equal(h.array(), np.full((3, 2), 0.5))
+
+
+# ------------------------------------------------------------ on a live task, per contact
+def _wrench_per_contact(model, data, pads: Pads) -> np.ndarray:
+    """fingertip_wrench written out one contact at a time with mj_contactForce."""
+    out = np.zeros((len(pads.sites), 6))
+    for cid in range(data.ncon):
+        g1, g2 = data.contact.geom[cid]
+        pad, sign = (pads.of_geom[g1], 1.0) if pads.of_geom[g1] >= 0 else (pads.of_geom[g2], -1.0)
+        if pad < 0:
+            continue
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(model, data, cid, f6)
+        frame = data.contact.frame[cid].reshape(3, 3)
+        force, torque = sign * frame.T @ f6[:3], sign * frame.T @ f6[3:]
+        site = pads.sites[pad]
+        torque = torque + np.cross(data.contact.pos[cid] - data.site_xpos[site], force)
+        rot = data.site_xmat[site].reshape(3, 3)
+        out[pad] += np.concatenate([rot.T @ force, rot.T @ torque])
+    return out
+
+
+def test_suite_wrench_equals_a_per_contact_reading_on_a_live_task() -> None:
+    env = HACoEnv(task="draw_balloon", cameras=())
+    env.reset(seed=0)
+    plan = scripted_plan("draw_balloon")(env)
+    loaded = 0
+    for _ in range(120):
+        env.step(next(plan))
+        ref = _wrench_per_contact(env.model, env.data, env.haptics.pads)
+        np.testing.assert_allclose(env.haptics.wrench, ref, rtol=1e-9, atol=1e-12)
+        loaded += int(np.count_nonzero(np.abs(ref[:, 2]) > 0.01))
+    assert loaded > 0  # some pads carried load
+    env.close()

@@ -163,7 +163,7 @@ def test_tactile_changes_the_step_but_not_the_cached_plan(run, dataset):
         runs.append((actions, plans))
     (a, plans_a), (b, plans_b) = runs
     assert all(np.array_equal(x, y) for i, (x, y) in enumerate(zip(a, b, strict=True)) if i != 5)
-    assert np.abs(a[5] - b[5]).max() > 1e-4
+    assert not np.array_equal(a[5], b[5])  # without the wrench in its path: bit-equal
     assert plans_a[5] is plans_a[4] and plans_a[4] is not plans_a[3]  # one plan per chunk
     pa, pb = plans_a[5], plans_b[5]
     assert torch.equal(pa.x_split, pb.x_split)

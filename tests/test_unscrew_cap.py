@@ -213,7 +213,9 @@ def test_squeezing_an_open_bottle_spills_and_a_closed_one_does_not(env):
     snug, snug_peak = wrap_peak(env, 1.0, opened=True)
     head = snug["task/headspace_ml"]
     assert snug["failure"] is None and 1.0 < snug_peak < head
-    tight, _ = wrap_peak(env, 1.6, opened=True)
+    # the wrap knocks the bottle over (``tip``) at many closures between (with either IK):
+    # 2.0 is well through the wall
+    tight, _ = wrap_peak(env, 2.0, opened=True)
     assert tight["failure"] == "spill" and tight["task/displaced_ml"] > head
     # the displaced volume is the dent model's: (π/3) R² F / k for the side wall
     b, r = env.task.spec.bottle, env.task.radius_m

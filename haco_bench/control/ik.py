@@ -1,8 +1,26 @@
-"""Differential IK for both arms with mink, on an arm-only copy of the robot.
+"""Differential IK for both arms: one small QP per control step, on an arm-only copy of
+the robot.
 
-The QP runs over the 12 arm joints only (the hand joints do not move the end-effector
-sites), which keeps one solve well under a millisecond; joint-position and joint-velocity
-limits are constraints of the QP (mink ``ConfigurationLimit`` and ``VelocityLimit``).
+The QP runs over the displacement Δq of the 12 arm joints (the hand joints do not move
+the end-effector sites) and is solved by daqp:
+
+    min  Σ_arms ‖w ⊙ (J Δq − e)‖² + ‖w_p (Δq + q − q_posture)‖² + λ ‖Δq‖²
+    s.t. max(−v_max·dt, γ_q (q_min − q)) ≤ Δq ≤ min(v_max·dt, γ_q (q_max − q))
+         −n·(J_b − J_a) Δq ≤ γ_c (d − d_min) / dt     for arm-link pairs nearer than d_det
+
+``J`` is the site Jacobian (world axes; linear, angular) from ``mj_jacSite`` and ``e`` the
+pose error [p* − p, log(R* Rᵀ)]; ``w`` weighs position 1 and orientation 0.3 per metre /
+radian, ``w_p`` = 1e-3 pulls toward the posture, and λ = 1e-3 plus a Levenberg–Marquardt
+term 1e-3·‖w ⊙ e‖² damps it. The collision rows keep the links off the table and off
+each other (hands are not in the IK model; their contacts are the task's business); d
+and the normal n come from MuJoCo's collision pipeline run with d_det as the links'
+margin.
+
+This is the problem mink 1.3 (``FrameTask``, ``PostureTask``, ``ConfigurationLimit``,
+``VelocityLimit``, ``CollisionAvoidanceLimit``) poses with the settings used here, written
+for these two fixed six-joint chains: the pose error is the decoupled one above rather
+than the SE(3) logarithm (the two agree to first order in the error), and the joint
+limits are box bounds. ``tests/test_control.py`` checks the step against mink's.
 """
 
 from __future__ import annotations
@@ -10,115 +28,163 @@ from __future__ import annotations
 import functools
 
 import daqp
-import mink
 import mujoco
 import numpy as np
 
 from haco_bench.sim import constants as C
 from haco_bench.sim.scene import new_spec
 
+POSITION_COST = 1.0
+ORIENTATION_COST = 0.3
+POSTURE_COST = 1e-3
+DAMPING = 1e-3
+LM_DAMPING = 1e-3
+JOINT_LIMIT_GAIN = 0.95
+COLLISION_GAIN = 0.85
+COLLISION_MIN_DISTANCE = 0.02  # m
+COLLISION_DETECTION_DISTANCE = 0.08  # m
+_MOVING_LINKS = ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
+
+
+class IKFailed(RuntimeError):
+    """The IK's QP had no solution (daqp's exit flag is reported)."""
+
 
 @functools.cache
 def _ik_model() -> mujoco.MjModel:
-    return new_spec(with_hands=False).compile()
+    """The arms without hands. Collision detection is left to the checked pairs (each
+    arm's moving links against the table and against the other arm's), reported out to
+    the detection distance: the links get that margin, every other geom stops colliding
+    (the arms' contype/conaffinity already keep an arm's links off each other)."""
+    model = new_spec(with_hands=False).compile()
+    links = [model.geom(f"{s}_{b}_geom0").id for s in C.SIDES for b in _MOVING_LINKS]
+    table = model.geom("table").id
+    for g in range(model.ngeom):
+        if g in links:
+            model.geom_margin[g] = COLLISION_DETECTION_DISTANCE
+        elif g != table:
+            model.geom_contype[g] = model.geom_conaffinity[g] = 0
+    # MuJoCo 4.0.1's midphase drops link-table pairs within the margin that
+    # mj_geomDistance finds (the table is a world-body geom); 19 geoms need no midphase
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    return model
 
 
 class ArmIK:
     """Turns EE pose targets (world frame) into arm joint targets, both arms at once."""
 
     def __init__(self, *, dt: float, iterations: int = 1) -> None:
-        self.model = _ik_model()
+        self.model = m = _ik_model()
+        self.data = mujoco.MjData(m)
         self.dt = dt
         self.iterations = iterations
-        self.solver = "daqp"
-        self.damping = 1e-3
-        self.configuration = mink.Configuration(self.model)
-        self.tasks = [
-            mink.FrameTask(site, "site", position_cost=1.0, orientation_cost=0.3, lm_damping=1e-3)
-            for site in C.EE_SITES
-        ]
-        self.posture = mink.PostureTask(self.model, cost=1e-3)
-        moving = ("upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
-        links = {
-            side: [f"{side}_{b}_geom0" for b in moving] for side in C.SIDES
-        }  # fmt: skip
-        self.limits = [
-            mink.ConfigurationLimit(self.model),
-            mink.VelocityLimit(self.model, {j: C.ARM_MAX_SPEED for j in C.ARM_JOINT_NAMES}),
-            # keep the arm links off the table and off each other (hands are not in the
-            # IK model; their contacts are the task's business)
-            mink.CollisionAvoidanceLimit(
-                self.model,
-                [
-                    (links["left"], ["table"]),
-                    (links["right"], ["table"]),
-                    (links["left"], links["right"]),
-                ],
-                minimum_distance_from_collisions=0.02,
-                collision_detection_distance=0.08,
-            ),
-        ]
-        self._qadr = np.array([self.model.joint(j).qposadr[0] for j in C.ARM_JOINT_NAMES])
-        self._objective = [*self.tasks, self.posture]
-        self._vel_limit = self.limits[1]
-        self._vel_rows: tuple[float, mink.limits.Constraint] | None = None
+        self._qadr = np.array([m.joint(j).qposadr[0] for j in C.ARM_JOINT_NAMES])
+        self._dadr = np.array([m.joint(j).dofadr[0] for j in C.ARM_JOINT_NAMES])
+        assert m.nq == m.nv == len(C.ARM_JOINT_NAMES), "the IK model holds the arms only"
+        assert np.array_equal(self._qadr, self._dadr)  # hinges: qpos and dofs line up
+        self._sites = [m.site(s).id for s in C.EE_SITES]
+        self._lower = m.jnt_range[m.dof_jntid[self._dadr], 0]
+        self._upper = m.jnt_range[m.dof_jntid[self._dadr], 1]
+        self.posture = np.zeros(m.nv)
+        self._no_rows = (np.empty((0, m.nv)), np.empty(0))
+        self._jac = np.empty((2, 3, m.nv))
+        self._site_jac = np.empty((12, m.nv))  # left site (linear, angular), then right
+        self._err = np.empty(12)
+        self._quat = np.empty((3, 4))
+        self._cost = np.array(([POSITION_COST] * 3 + [ORIENTATION_COST] * 3) * 2)
+        self._diag = POSTURE_COST**2 + DAMPING
+        self._gain_upper = JOINT_LIMIT_GAIN * self._upper
+        self._gain_lower = JOINT_LIMIT_GAIN * self._lower
+
+    @property
+    def q(self) -> np.ndarray:
+        """The IK's own arm joint positions (12,), ARM_JOINT_NAMES order."""
+        return self.data.qpos[self._qadr]
 
     def reset(self, q_arm: np.ndarray) -> None:
-        """Start from arm joint positions (12,) in ARM_JOINT_NAMES order."""
-        q = self.model.qpos0.copy()
-        q[self._qadr] = q_arm
-        self.configuration.update(q)
-        self.posture.set_target(q)
+        """Start from arm joint positions (12,) in ARM_JOINT_NAMES order; the posture
+        target becomes q_arm."""
+        self.data.qpos[:] = self.model.qpos0
+        self.data.qpos[self._qadr] = q_arm
+        self.posture = self.data.qpos.copy()
+        self._update()
 
-    def ee_poses(self) -> list[mink.SE3]:
-        """Current EE poses of the IK configuration (left, right)."""
-        return [self.configuration.get_transform_frame_to_world(s, "site") for s in C.EE_SITES]
+    def ee_poses(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Current EE poses of the IK configuration, [(pos (3,), rot (3, 3))] x 2."""
+        d = self.data
+        return [(d.site_xpos[s].copy(), d.site_xmat[s].reshape(3, 3).copy()) for s in self._sites]
 
     def solve(self, targets: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
         """One control step of IK toward [(pos (3,), rot (3,3))] x 2; returns q_arm (12,)."""
-        for task, (pos, rot) in zip(self.tasks, targets, strict=False):
-            task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(rot), pos))
         step = self.dt / self.iterations
         for _ in range(self.iterations):
-            self.configuration.integrate_inplace(self._velocity(step), step)
-        return self.configuration.q[self._qadr].copy()
+            self.data.qpos += self._displacement(targets, step)
+            self._update()
+        return self.q.copy()
 
-    def _velocity(self, step: float) -> np.ndarray:
-        """`mink.solve_ik`'s velocity for this step, the same numbers with less per-call
-        work: the QP is assembled from mink's task residuals and limit rows as mink's
-        `build_ik` assembles it (H = WᵀW + (damping + Σμ)·I, c = −eᵀW; G, h stacked in
-        limit order), the velocity limit's rows (a function of the step only) are kept
-        from the previous call, and daqp gets the problem as qpsolvers would pass it."""
-        cfg = self.configuration
-        weighted, errors, mu = [], [], 0.0
-        for task in self._objective:
-            w, e, m = task.compute_qp_residual(cfg)
-            weighted.append(w)
-            errors.append(e)
-            mu += m
-        W = np.vstack(weighted)
-        H = W.T @ W
-        c = -(np.concatenate(errors) @ W)
-        H.flat[:: H.shape[0] + 1] += self.damping + mu
-        G, h = [], []
-        for limit in self.limits:
-            if limit is self._vel_limit:
-                con = self._velocity_rows(step)
-            else:
-                con = limit.compute_qp_inequalities(cfg, step)
-            if not con.inactive:
-                G.append(con.G)
-                h.append(con.h)
-        G, h = np.vstack(G), np.hstack(h)
-        dq, _, flag, _ = daqp.solve(H, c, G, h, np.full(h.size, -1e30), np.zeros(h.size, np.intc))
+    def _update(self) -> None:
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+
+    def _residual(self, targets) -> tuple[np.ndarray, np.ndarray]:
+        """Site Jacobians (12, 12: left linear, angular, then right) and pose errors (12,)
+        [p* − p, log(R* Rᵀ)] of both EE sites, world axes."""
+        m, d = self.model, self.data
+        jac, err, quat = self._site_jac, self._err, self._quat
+        for k, (site, (pos, rot)) in enumerate(zip(self._sites, targets, strict=True)):
+            mujoco.mj_jacSite(m, d, jac[6 * k : 6 * k + 3], jac[6 * k + 3 : 6 * k + 6], site)
+            np.subtract(pos, d.site_xpos[site], out=err[6 * k : 6 * k + 3])
+            mujoco.mju_mat2Quat(quat[0], np.ascontiguousarray(rot).ravel())
+            mujoco.mju_mat2Quat(quat[1], d.site_xmat[site])
+            mujoco.mju_subQuat(quat[2, :3], quat[0], quat[1])  # site frame
+            mujoco.mju_mulMatVec3(err[6 * k + 3 : 6 * k + 6], d.site_xmat[site], quat[2, :3])
+        return jac, err
+
+    def _displacement(self, targets, step: float) -> np.ndarray:
+        q = self.data.qpos
+        jac, err = self._residual(targets)
+        wj = self._cost[:, None] * jac
+        we = self._cost * err
+        H = wj.T @ wj
+        H.flat[:: q.size + 1] += self._diag + LM_DAMPING * float(we @ we)
+        c = POSTURE_COST**2 * (q - self.posture) - we @ wj
+        vmax = C.ARM_MAX_SPEED * step
+        bu = np.minimum(vmax, self._gain_upper - JOINT_LIMIT_GAIN * q)
+        bl = np.maximum(-vmax, self._gain_lower - JOINT_LIMIT_GAIN * q)
+        G, h = self._collision_rows(step)
+        if h.size:
+            bu, bl = np.concatenate([bu, h]), np.concatenate([bl, np.full(h.size, -1e30)])
+        dq, _, flag, _ = daqp.solve(H, c, G, bu, bl, np.zeros(bu.size, np.intc))
         if flag <= 0:
-            raise mink.NoSolutionFound(self.solver)
-        return dq / step
+            raise IKFailed(f"IK: daqp found no solution (exit flag {flag})")
+        return dq
 
-    def _velocity_rows(self, step: float) -> mink.limits.Constraint:
-        if self._vel_rows is None or self._vel_rows[0] != step:
-            self._vel_rows = (
-                step,
-                self._vel_limit.compute_qp_inequalities(self.configuration, step),
-            )
-        return self._vel_rows[1]
+    def _collision_rows(self, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """Rows G Δq ≤ h, one per checked pair nearer than the detection distance."""
+        m, d = self.model, self.data
+        mujoco.mj_collision(m, d)
+        if d.ncon == 0:
+            return self._no_rows
+        con = d.contact
+        geom, dist, pos, frame = con.geom, con.dist, con.pos, con.frame
+        nearest: dict[tuple[int, int], int] = {}  # a pair's contact of least distance
+        for i in range(d.ncon):
+            if dist[i] >= COLLISION_DETECTION_DISTANCE:  # a pair's margins add up
+                continue
+            key = (int(geom[i, 0]), int(geom[i, 1]))
+            if key not in nearest or dist[i] < dist[nearest[key]]:
+                nearest[key] = i
+        if not nearest:
+            return self._no_rows
+        G = np.empty((len(nearest), m.nv))
+        h = np.empty(len(nearest))
+        jac = self._jac
+        for n, ((g1, g2), i) in enumerate(nearest.items()):
+            normal = frame[i, :3]  # from geom 1 toward geom 2
+            half = 0.5 * dist[i] * normal
+            mujoco.mj_jac(m, d, jac[0], None, pos[i] - half, m.geom_bodyid[g1])
+            mujoco.mj_jac(m, d, jac[1], None, pos[i] + half, m.geom_bodyid[g2])
+            G[n] = normal @ (jac[0] - jac[1])  # −(approach speed of the pair)·dt
+            gap = dist[i] - COLLISION_MIN_DISTANCE
+            h[n] = COLLISION_GAIN * gap / step if gap > 0 else 0.0
+        return G, h

@@ -43,7 +43,6 @@ def _initial_arm_q(cls: type[Task], spec) -> np.ndarray:
     task = cls(spec)
     ik = ArmIK(dt=0.05, iterations=4)
     ik.reset(np.concatenate([C.ARM_SEED[s] for s in C.SIDES]))
-    ik.posture.set_target(ik.configuration.q)
     for _ in range(200):
         q = ik.solve(task.initial_ee())
     return q

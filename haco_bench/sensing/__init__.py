@@ -1,6 +1,8 @@
 """Haptic sensing: fingertip wrench, pad deformation maps, joint torques, histories."""
 
 from haco_bench.sensing.haptics import (
+    PadContacts,
+    Pads,
     deformation_map,
     deformation_maps,
     fingertip_wrench,
@@ -11,6 +13,8 @@ from haco_bench.sensing.torque import hand_joint_torques
 
 __all__ = [
     "History",
+    "PadContacts",
+    "Pads",
     "deformation_map",
     "deformation_maps",
     "fingertip_wrench",

@@ -9,57 +9,93 @@ reads +Fz. Pad contacts are selected with numpy and their forces gathered at onc
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+from typing import NamedTuple
+
 import mujoco
 import numpy as np
 
 from haco_bench.sim.contacts import contact_forces
 
+# Levi-Civita symbol: a × b = ε_ijk a_j b_k, one einsum over many rows
+_EPS = np.zeros((3, 3, 3))
+_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
+_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
 
-def pad_contacts(
-    data: mujoco.MjData, pad_of_geom: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Contacts touching a pad: (contact ids, pad index, +1 if the pad is geom1 else -1).
 
-    `pad_of_geom` maps geom id -> pad index (0..9) or -1.
-    """
+@dataclasses.dataclass(frozen=True, eq=False)
+class Pads:
+    """The sensing pads of a compiled model: ``of_geom`` maps geom id -> pad index or -1,
+    ``sites`` the pad frames (site ids), and each pad's half length (with its caps) and
+    radius, m."""
+
+    of_geom: np.ndarray
+    sites: np.ndarray
+    half_length: np.ndarray
+    radius: np.ndarray
+
+    @functools.cache  # noqa: B019 (a Pads lives as long as its model's sensors)
+    def grids(self, res: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each pad's deformation grid: cell centres u (n, R), v (n, R) and cell² (n,)."""
+        u, v = pad_grid(self.half_length[:, None], self.radius[:, None], res)
+        cell = (
+            np.maximum(u[:, 1] - u[:, 0], v[:, 1] - v[:, 0])
+            if res > 1
+            else np.full(len(self.sites), 1e-3)
+        )
+        return u, v, cell**2
+
+
+class PadContacts(NamedTuple):
+    """The contacts touching a pad in one state: contact ids (k,), pad index (k,), +1 if the
+    pad is geom1 else -1, each pad frame's rotation (k, 3, 3) and each contact point in its
+    pad frame (k, 3), m."""
+
+    ids: np.ndarray
+    pad: np.ndarray
+    sign: np.ndarray
+    rot: np.ndarray
+    local: np.ndarray
+
+
+def pad_contacts(data: mujoco.MjData, pads: Pads) -> PadContacts:
+    """The contacts of `data` that touch one of `pads` (a pad touching a pad counts for the
+    pad that is geom1)."""
     n = data.ncon
-    if n == 0:
+    con = data.contact
+    pg = pads.of_geom[con.geom[:n]]  # (n, 2)
+    ids = np.flatnonzero(pg.max(axis=1) >= 0)
+    if ids.size == 0:
         empty = np.zeros(0, dtype=np.int64)
-        return empty, empty, empty
-    geoms = data.contact.geom[:n]  # (n, 2)
-    p1, p2 = pad_of_geom[geoms[:, 0]], pad_of_geom[geoms[:, 1]]
-    ids = np.flatnonzero((p1 >= 0) | (p2 >= 0))
-    pad = np.where(p1[ids] >= 0, p1[ids], p2[ids])
-    sign = np.where(p1[ids] >= 0, 1, -1)
-    return ids, pad, sign
+        return PadContacts(empty, empty, empty, np.zeros((0, 3, 3)), np.zeros((0, 3)))
+    first = pg[ids, 0]
+    pad = np.where(first >= 0, first, pg[ids, 1])
+    sites = pads.sites[pad]
+    rot = data.site_xmat[sites].reshape(-1, 3, 3)
+    local = np.einsum("kji,kj->ki", rot, con.pos[ids] - data.site_xpos[sites])
+    return PadContacts(ids, pad, np.where(first >= 0, 1, -1), rot, local)
 
 
 def fingertip_wrench(
     model: mujoco.MjModel,
     data: mujoco.MjData,
-    pad_of_geom: np.ndarray,
-    pad_site_ids: np.ndarray,
-    contacts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    pads: Pads,
+    contacts: PadContacts | None = None,
 ) -> np.ndarray:
     """(n_pads, 6) force N + torque N·m that each pad exerts, in its pad frame.
     ``contacts``: `pad_contacts` of this state, if already found."""
-    out = np.zeros((len(pad_site_ids), 6))
-    ids, pad, sign = pad_contacts(data, pad_of_geom) if contacts is None else contacts
+    out = np.zeros((len(pads.sites), 6))
+    ids, pad, sign, rot, local = pad_contacts(data, pads) if contacts is None else contacts
     if ids.size == 0:
         return out
-    f6 = contact_forces(model, data, ids)
+    f6 = contact_forces(model, data, ids).reshape(-1, 2, 3)  # force, torque; contact frame
     frame = data.contact.frame[ids].reshape(-1, 3, 3)  # rows: normal (geom1->geom2), t1, t2
     # Contact-frame force acts on geom2; the pad pushes the other geom: + if pad is geom1.
-    force_w = sign[:, None] * np.einsum("kji,kj->ki", frame, f6[:, :3])
-    torque_w = sign[:, None] * np.einsum("kji,kj->ki", frame, f6[:, 3:])
-    sites = pad_site_ids[pad]
-    rot = data.site_xmat[sites].reshape(-1, 3, 3)
-    arm = data.contact.pos[ids] - data.site_xpos[sites]
-    torque_w += _cross(arm, force_w)
-    local = np.concatenate(
-        [np.einsum("kji,kj->ki", rot, force_w), np.einsum("kji,kj->ki", rot, torque_w)], axis=1
-    )
-    np.add.at(out, pad, local)
+    world = np.einsum("kji,kaj->kai", frame, f6) * sign[:, None, None]
+    ft = np.einsum("kji,kaj->kai", rot, world)  # pad frame
+    ft[:, 1] += np.einsum("ijk,nj,nk->ni", _EPS, local, ft[:, 0])  # + arm × force
+    np.add.at(out, pad, ft.reshape(-1, 6))
     return out
 
 
@@ -100,30 +136,21 @@ def deformation_map(
 
 
 def deformation_maps(
-    data: mujoco.MjData,
-    pad_of_geom: np.ndarray,
-    pad_site_ids: np.ndarray,
-    pad_half_length_m: np.ndarray,
-    pad_radius_m: np.ndarray,
-    res: int,
-    contacts: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    data: mujoco.MjData, pads: Pads, res: int, contacts: PadContacts | None = None
 ) -> np.ndarray:
     """(n_pads, R, R) indentation maps (mm) of every pad from the current contacts.
     ``contacts``: `pad_contacts` of this state, if already found."""
-    maps = np.zeros((len(pad_site_ids), res, res))
-    ids, pad, _ = pad_contacts(data, pad_of_geom) if contacts is None else contacts
+    maps = np.zeros((len(pads.sites), res, res))
+    ids, pad, _, _, local = pad_contacts(data, pads) if contacts is None else contacts
     depth = -data.contact.dist[ids]
     keep = depth > 0
-    if not np.any(keep):
+    if not keep.any():
         return maps
-    ids, pad, depth = ids[keep], pad[keep], depth[keep]
-    sites = pad_site_ids[pad]
-    rot = data.site_xmat[sites].reshape(-1, 3, 3)
-    local = np.einsum("kji,kj->ki", rot, data.contact.pos[ids] - data.site_xpos[sites])
-    # each contact's pad grid, (k, R)
-    u, v = pad_grid(pad_half_length_m[pad][:, None], pad_radius_m[pad][:, None], res)
-    cell = np.maximum(u[:, 1] - u[:, 0], v[:, 1] - v[:, 0])
-    a2 = np.maximum(pad_radius_m[pad] * depth, cell**2)
+    if not keep.all():
+        pad, depth, local = pad[keep], depth[keep], local[keep]
+    grid_u, grid_v, cell2 = pads.grids(res)
+    u, v = grid_u[pad], grid_v[pad]  # each contact's pad grid, (k, R)
+    a2 = np.maximum(pads.radius[pad] * depth, cell2[pad])
     rho2 = (u[:, :, None] - local[:, 0, None, None]) ** 2 + (
         v[:, None, :] - local[:, 1, None, None]
     ) ** 2
@@ -133,12 +160,3 @@ def deformation_maps(
     for k, p in enumerate(pad.tolist()):
         np.maximum(maps[p], patch[k], out=maps[p])
     return maps * 1e3
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise a × b of (k, 3) arrays: `np.cross`'s numbers without its axis handling."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out

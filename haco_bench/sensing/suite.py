@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench, pad_contacts
+from haco_bench.sensing.haptics import Pads, deformation_maps, fingertip_wrench, pad_contacts
 from haco_bench.sensing.history import History
 from haco_bench.sensing.noise import WrenchNoise
 from haco_bench.sensing.torque import hand_joint_torques
@@ -34,6 +34,7 @@ class HapticSuite:
         self.pad_of_geom[self.pad_geoms] = np.arange(len(self.pad_geoms))
         self.pad_radius = model.geom_size[self.pad_geoms, 0].copy()
         self.pad_half = model.geom_size[self.pad_geoms, 1] + self.pad_radius
+        self.pads = Pads(self.pad_of_geom, self.pad_sites, self.pad_half, self.pad_radius)
         self.hand_act = np.array([model.actuator(f"{j}_servo").id for j in C.HAND_JOINT_NAMES])
         n = len(self.pad_geoms)
         self.wrench_hist = History(HISTORY, (n, 6))
@@ -71,14 +72,11 @@ class HapticSuite:
         self.torque_hist.push(self._masked_torque())
 
     def _read(self, data: mujoco.MjData) -> None:
-        contacts = pad_contacts(data, self.pad_of_geom)
-        self.wrench = fingertip_wrench(self.model, data, self.pad_of_geom, self.pad_sites, contacts)
+        contacts = pad_contacts(data, self.pads)
+        self.wrench = fingertip_wrench(self.model, data, self.pads, contacts)
         sensed = self.wrench if self.noise is None else self.noise.apply(self.wrench)
         self.sensed_wrench = sensed * self.tactile_mask[:, None]
-        self.deform = deformation_maps(
-            data, self.pad_of_geom, self.pad_sites, self.pad_half, self.pad_radius, self.res,
-            contacts,
-        ).astype(np.float32)  # fmt: skip
+        self.deform = deformation_maps(data, self.pads, self.res, contacts).astype(np.float32)
         self.deform *= self.tactile_mask[:, None, None]
         self.torque = hand_joint_torques(data, self.hand_act)
 
