@@ -319,7 +319,8 @@ def test_a_run_on_eval_seeds_says_they_are_for_final_rows(tmp_path, capsys):
 def test_the_code_hash_covers_the_task_its_plan_and_the_physics():
     names = {f.relative_to(REPO).as_posix() for f in code_files("open_book")}
     assert {"haco_bench/tasks/open_book.py", "haco_bench/expert/plans/open_book.py",
-            "haco_bench/tasks/base.py", "haco_bench/sim/poses.py"} <= names  # fmt: skip
+            "haco_bench/tasks/base.py", "haco_bench/sim/poses.py", "haco_bench/control/ik.py",
+            "haco_bench/sensing/haptics.py", "haco_bench/envs/base.py"} <= names  # fmt: skip
     assert not any("unscrew_cap" in n for n in names)
     assert code_sha256("open_book") != code_sha256("unscrew_cap")
 

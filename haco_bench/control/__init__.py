@@ -1,4 +1,4 @@
-"""Low-level control: differential IK (mink), joint servos, action handling."""
+"""Low-level control: differential IK, joint servos, action handling."""
 
 from haco_bench.control.actions import (
     action_bounds,

@@ -58,7 +58,7 @@ class HACoEnv(gym.Env):
     ## Action Space
     ``Box(62,)`` float32, absolute world-frame targets: ``[left_ee_pos 3 (m),
     left_ee_rot6d 6, right_ee_pos 3, right_ee_rot6d 6, left_hand_q 22 (rad),
-    right_hand_q 22 (rad)]``. EE targets go through mink differential IK (joint and
+    right_hand_q 22 (rad)]``. EE targets go through differential IK (joint and
     velocity limits) to stiff arm joint servos; hand targets go to hand joint servos with
     the facts file's torque limits. Out-of-range entries are clipped and counted in
     ``info["action_clipped"]``; a degenerate rot6d keeps the previous orientation target

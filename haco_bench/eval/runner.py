@@ -134,12 +134,16 @@ def spec_sha256(task: str) -> str:
 def code_files(task: str) -> list[Path]:
     """The source files that make task ``task``'s physics and its scripted plan: the task
     module (objects, randomisation, judging), its plan module, ``tasks/base.py`` and every
-    module of ``haco_bench.sim`` (scene, robot, poses)."""
+    module of ``haco_bench.sim`` (scene, robot, poses), ``haco_bench.control`` (IK, servos,
+    action handling), ``haco_bench.sensing`` (what the expert and policies sense) and the
+    env itself (``haco_bench.envs``)."""
     pkg = Path(haco_bench.__file__).parent
     module = TASKS[task].split(":")[0]
     files = [pkg / (m.removeprefix("haco_bench.").replace(".", "/") + ".py")
              for m in (module, PLANS[task], "haco_bench.tasks.base")]  # fmt: skip
-    return files + sorted((pkg / "sim").rglob("*.py"))
+    return files + [
+        f for d in ("sim", "control", "sensing", "envs") for f in sorted((pkg / d).rglob("*.py"))
+    ]
 
 
 def code_sha256(task: str) -> str:

@@ -28,7 +28,8 @@ A task::
 
     spec_sha256        sha256 of the task's TOML spec the episodes ran on
     code_sha256        sha256 of the task's code and physics (task module, its plan,
-                       tasks/base.py, sim/; `haco_bench.eval.runner.code_files`); absent
+                       tasks/base.py, sim/, control/, sensing/, envs/;
+                       `haco_bench.eval.runner.code_files`); absent
                        in results made before it, which the leaderboard marks stale
     max_episode_steps  the episode cap used
     seeds              [first, last] (episode i uses first + i)

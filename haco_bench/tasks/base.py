@@ -105,20 +105,21 @@ def robot_normal_forces(
         return out
     g = data.contact.geom[:n]
     grp = group_of_geom[g]
-    hit = np.flatnonzero(((grp[:, 0] >= 0) & robot_geom[g[:, 1]])
-                         | ((grp[:, 1] >= 0) & robot_geom[g[:, 0]]))  # fmt: skip
+    # a grouped geom on one side, a robot geom on the other (g[:, ::-1]: the other side)
+    hit = np.flatnonzero(((grp >= 0) & robot_geom[g[:, ::-1]]).any(axis=1))
+    if hit.size == 0:
+        return out
     np.add.at(out, grp[hit].max(axis=1), normal_forces(model, data, hit))  # in contact order
     return out
 
 
-def geom_sets_touch(data: mujoco.MjData, first: np.ndarray, second: np.ndarray) -> bool:
+def geom_sets_touch(
+    data: mujoco.MjData, first: np.ndarray, second: np.ndarray, geoms: np.ndarray | None = None
+) -> bool:
     """Some active contact is between a geom of ``first`` and one of ``second`` ((ngeom,)
-    bool masks)."""
-    n = data.ncon
-    if n == 0:
-        return False
-    g = data.contact.geom[:n]
-    return bool(np.any((first[g[:, 0]] & second[g[:, 1]]) | (first[g[:, 1]] & second[g[:, 0]])))
+    bool masks). ``geoms``: the contacts' (ncon, 2) geom pairs, if already fetched."""
+    g = data.contact.geom[: data.ncon] if geoms is None else geoms
+    return bool((first[g] & second[g[:, ::-1]]).any())
 
 
 def uniform(rng: np.random.Generator, lohi: tuple[float, float]) -> float:

@@ -61,6 +61,7 @@ gains) are the spec ``tasks/draw_balloon.toml``; ``DrawBalloon(spec)`` takes a
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import mujoco
 import numpy as np
@@ -352,6 +353,7 @@ class DrawBalloon(Task):
         self.right_palm = model.body("right_palm").id
         self.right_hand_geom = model.geom_contype == C.CONTYPE["right"]
         self.stand_geom = model.geom_bodyid == self.stand
+        self.pen_geom = model.geom_bodyid == self.pen
         self.rim = contact_radius_m(model)  # (ngeom,) m
         self.pen_weight_n = float(model.body_mass[self.pen] * -model.opt.gravity[2])
         self.balloon_q = model.joint("balloon_free").qposadr[0]
@@ -425,29 +427,31 @@ class DrawBalloon(Task):
         n = data.ncon
         if n == 0:
             return out
-        g = data.contact.geom[:n]
-        on_skin = (g[:, 0] == self.skin) | (g[:, 1] == self.skin)
-        on_skin &= ~(self.stand_geom[g[:, 0]] | self.stand_geom[g[:, 1]])
-        skin = np.flatnonzero(on_skin)
+        con = data.contact
+        g = con.geom[:n]
+        g0, g1 = g[:, 0], g[:, 1]
+        skin0 = g0 == self.skin
+        other = np.where(skin0, g1, g0)  # of a skin contact: what touches the skin
+        skin = np.flatnonzero((skin0 | (g1 == self.skin)) & ~self.stand_geom[other])
+        rh = self.right_hand_geom
+        grip = np.flatnonzero((self.pen_geom[g0] & rh[g1]) | (self.pen_geom[g1] & rh[g0]))
+        if len(skin) == 0 and len(grip) == 0:
+            return out
+        fn_all = normal_forces(model, data, np.concatenate([skin, grip]))
         if len(skin):
-            other = np.where(g[skin, 0] == self.skin, g[skin, 1], g[skin, 0])
-            depth = np.maximum(-data.contact.dist[skin], 0.0)
-            fn = normal_forces(model, data, skin)
+            other, fn = other[skin], fn_all[: len(skin)]
+            depth = np.maximum(-con.dist[skin], 0.0)
             out["pop"] = float(np.max(fn / self._f_pop[other]))
             out["deform"] = float(np.max(depth / self._d_max[other]))
             tip = np.flatnonzero(other == self.tip)
             if len(tip):
                 k = tip[np.argmax(fn[tip])]
                 out["tip_f"], out["tip_pen"] = float(fn[tip].sum()), float(depth[k])
-                out["point"] = data.contact.pos[skin[k]].copy()
-        body = model.geom_bodyid[g]
-        pen_c = (body[:, 0] == self.pen) | (body[:, 1] == self.pen)
-        grip = np.flatnonzero(
-            pen_c & (self.right_hand_geom[g[:, 0]] | self.right_hand_geom[g[:, 1]])
-        )
+                out["point"] = con.pos[skin[k]].copy()
         out["touch"] = len(grip) > 0
-        carry = float(data.contact.friction[grip, 0] @ normal_forces(model, data, grip))
-        out["held"] = carry >= self.pen_weight_n
+        if out["touch"]:  # (no grip carries nothing: not held)
+            carry = float(con.friction[grip, 0] @ fn_all[len(skin) :])
+            out["held"] = carry >= self.pen_weight_n
         return out
 
     def _pen_in_palm(self, data) -> tuple[np.ndarray, np.ndarray]:
@@ -485,8 +489,9 @@ class DrawBalloon(Task):
         if self._grasp_rel is None:
             return 0.0, 0.0
         pos, rot = self._pen_in_palm(data)
-        cos = float(np.clip(self._grasp_rel[1][:, 2] @ rot[:, 2], -1.0, 1.0))
-        return float(np.linalg.norm(pos - self._grasp_rel[0])), float(np.degrees(np.arccos(cos)))
+        cos = min(max(float(self._grasp_rel[1][:, 2] @ rot[:, 2]), -1.0), 1.0)
+        moved = pos - self._grasp_rel[0]
+        return math.sqrt(float(moved @ moved)), math.degrees(math.acos(cos))
 
     # ------------------------------------------------------------------------- judging
     def evaluate(self, model, data) -> TaskStatus:

@@ -158,11 +158,13 @@ def turned_section(angles_deg: np.ndarray, turned_deg: float, flat_deg: float) -
     """Number of plates (counted from the top: the front cover last in ``angles_deg``) in a
     cleanly turned section: every plate above a split past ``turned_deg``, every one below
     it under ``flat_deg``; 0 if there is no such split."""
-    a = np.asarray(angles_deg)
-    k = int((a > turned_deg).sum())
+    a = np.asarray(angles_deg, dtype=float).tolist()  # a few plates: plain floats are cheaper
+    k = sum(x > turned_deg for x in a)
     if k == 0:
         return 0
-    return k if np.all(a[-k:] > turned_deg) and np.all(a[:-k] < flat_deg) else 0
+    split = len(a) - k
+    clean = all(x > turned_deg for x in a[split:]) and all(x < flat_deg for x in a[:split])
+    return k if clean else 0
 
 
 def section_progress(
@@ -172,14 +174,14 @@ def section_progress(
     section holds ``band`` blocks (the front cover, last, not counted) and whose plates
     below are all under ``flat_deg``, the largest least turn of the section's plates /
     ``turned_deg`` (the cover alone turned gives 0)."""
-    a = np.asarray(angles_deg)
+    a = np.asarray(angles_deg, dtype=float).tolist()
     n = len(a)
     best = 0.0
     for blocks in range(band[0], band[1] + 1):
         j = n - 1 - blocks  # the section is a[j:]
-        if 0 <= j and np.all(a[:j] < flat_deg):
-            best = max(best, float(a[j:].min()) / turned_deg)
-    return float(np.clip(best, 0.0, 1.0))
+        if 0 <= j and all(x < flat_deg for x in a[:j]):
+            best = max(best, min(a[j:]) / turned_deg)
+    return min(max(best, 0.0), 1.0)
 
 
 def flap_stiffness(book: Book) -> float:
@@ -400,7 +402,9 @@ class OpenBook(Task):
         """The left hand touches one of ``plates`` (indices into the plate list)."""
         if len(plates) == 0:
             return False
-        return geom_sets_touch(data, np.isin(self.plate_index, plates), self.left_geom)
+        chosen = np.zeros(len(self.physics.plate_geoms) + 1, dtype=bool)  # [-1]: no plate
+        chosen[plates] = True
+        return geom_sets_touch(data, chosen[self.plate_index], self.left_geom)
 
     def evaluate(self, model, data) -> TaskStatus:
         lim, ph = self.spec.limits, self.physics

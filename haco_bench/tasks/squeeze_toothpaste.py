@@ -513,13 +513,16 @@ class SqueezeToothpaste(Task):
             return 0.0
         g = data.contact.geom[:n]
         on_brush = self.brush_geom_mask[g]
-        hit = np.flatnonzero((on_brush[:, 1] & self.robot_geom[g[:, 0]])
-                             | (on_brush[:, 0] & self.robot_geom[g[:, 1]]))  # fmt: skip
+        hit = np.flatnonzero((on_brush & self.robot_geom[g[:, ::-1]]).any(axis=1))
+        if hit.size == 0:
+            return 0.0
+        # contact frame rows: normal (geom1 -> geom2), tangents; the force acts on geom2;
+        # its world z: (f · frame)[2] (a product per contact, as `frame.T @ f` gives it)
+        f = contact_forces(model, data, hit)[:, None, :3]
+        up = np.matmul(f, data.contact.frame[hit].reshape(-1, 3, 3))[:, 0, 2]
         lift = 0.0
-        for cid, f6 in zip(hit, contact_forces(model, data, hit), strict=True):
-            # contact frame rows: normal (geom1 -> geom2), tangents; f6 acts on geom2
-            world = data.contact.frame[cid].reshape(3, 3).T @ f6[:3]
-            lift += world[2] if on_brush[cid, 1] else -world[2]
+        for z, brush_second in zip(up.tolist(), on_brush[hit, 1].tolist(), strict=True):
+            lift += z if brush_second else -z  # in contact order
         return float(lift)
 
     # ------------------------------------------------------------------------- judging

@@ -51,6 +51,7 @@ its place.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import mujoco
 import numpy as np
@@ -148,7 +149,7 @@ def _yaw_quat(yaw: float) -> np.ndarray:
 
 def tilt_deg(xmat: np.ndarray) -> float:
     """Angle between a body's z axis and the world vertical, degrees."""
-    return float(np.degrees(np.arccos(np.clip(xmat.reshape(3, 3)[2, 2], -1.0, 1.0))))
+    return math.degrees(math.acos(min(max(float(xmat.flat[8]), -1.0), 1.0)))  # row 2, col 2
 
 
 def yaw_rad(xmat: np.ndarray) -> float:
@@ -380,8 +381,9 @@ class UnscrewCap(Task):
             return 0.0, 0.0, 0.0
         g = data.contact.geom[:n]
         grp = self.load_group[g]
-        robot = self.robot_geom[g]
-        hit = np.flatnonzero(((grp[:, 0] >= 0) & robot[:, 1]) | ((grp[:, 1] >= 0) & robot[:, 0]))
+        hit = np.flatnonzero(((grp >= 0) & self.robot_geom[g[:, ::-1]]).any(axis=1))
+        if hit.size == 0:
+            return 0.0, 0.0, 0.0
         axis = data.xmat[self.bottle].reshape(3, 3)[:, 2]
         radial = (g[hit] == self.wall).any(axis=1) & (
             np.abs(data.contact.frame[hit, :3] @ axis) < 0.5
@@ -419,7 +421,7 @@ class UnscrewCap(Task):
         released = is_open
         success = released and lift >= lim.lift_m and cap_n > 0.0 and tilt <= self.tip_deg
         progress = 0.8 * min(max(turns, 0.0) / self.spec.thread.release_turns, 1.0)
-        progress += 0.2 * float(np.clip(lift / lim.lift_m, 0.0, 1.0)) if released else 0.0
+        progress += 0.2 * min(max(lift / lim.lift_m, 0.0), 1.0) if released else 0.0
         terms = {
             "cap_turns": turns, "cap_lift_m": lift, "axial_pull_n": pull,
             "bottle_wall_force_n": wall_n, "bottle_shoulder_force_n": shoulder_n,
