@@ -78,13 +78,11 @@ class ArmIK:
         self.data = mujoco.MjData(m)
         self.dt = dt
         self.iterations = iterations
-        self._qadr = np.array([m.joint(j).qposadr[0] for j in C.ARM_JOINT_NAMES])
-        self._dadr = np.array([m.joint(j).dofadr[0] for j in C.ARM_JOINT_NAMES])
+        joints = np.array([m.joint(j).id for j in C.ARM_JOINT_NAMES])
+        self._qadr = m.jnt_qposadr[joints]
         assert m.nq == m.nv == len(C.ARM_JOINT_NAMES), "the IK model holds the arms only"
-        assert np.array_equal(self._qadr, self._dadr)  # hinges: qpos and dofs line up
+        assert np.array_equal(self._qadr, m.jnt_dofadr[joints])  # hinges: qpos, dofs line up
         self._sites = [m.site(s).id for s in C.EE_SITES]
-        self._lower = m.jnt_range[m.dof_jntid[self._dadr], 0]
-        self._upper = m.jnt_range[m.dof_jntid[self._dadr], 1]
         self.posture = np.zeros(m.nv)
         self._no_rows = (np.empty((0, m.nv)), np.empty(0))
         self._jac = np.empty((2, 3, m.nv))
@@ -93,8 +91,8 @@ class ArmIK:
         self._quat = np.empty((3, 4))
         self._cost = np.array(([POSITION_COST] * 3 + [ORIENTATION_COST] * 3) * 2)
         self._diag = POSTURE_COST**2 + DAMPING
-        self._gain_upper = JOINT_LIMIT_GAIN * self._upper
-        self._gain_lower = JOINT_LIMIT_GAIN * self._lower
+        # γ_q q_min, γ_q q_max: the joint-limit bounds are these less γ_q q
+        self._gain_lower, self._gain_upper = JOINT_LIMIT_GAIN * m.jnt_range[joints].T
 
     @property
     def q(self) -> np.ndarray:

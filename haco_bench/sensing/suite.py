@@ -28,15 +28,18 @@ class HapticSuite:
         self.model = model
         self.noise = noise
         self.res = deform_res
-        self.pad_geoms = np.array([model.geom(g).id for g in C.PAD_GEOMS])
-        self.pad_sites = np.array([model.site(s).id for s in C.PAD_SITES])
-        self.pad_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
-        self.pad_of_geom[self.pad_geoms] = np.arange(len(self.pad_geoms))
-        self.pad_radius = model.geom_size[self.pad_geoms, 0].copy()
-        self.pad_half = model.geom_size[self.pad_geoms, 1] + self.pad_radius
-        self.pads = Pads(self.pad_of_geom, self.pad_sites, self.pad_half, self.pad_radius)
+        geoms = np.array([model.geom(g).id for g in C.PAD_GEOMS])
+        of_geom = np.full(model.ngeom, -1, dtype=np.int64)
+        of_geom[geoms] = np.arange(len(geoms))
+        radius = model.geom_size[geoms, 0].copy()
+        self.pads = Pads(
+            of_geom=of_geom,
+            sites=np.array([model.site(s).id for s in C.PAD_SITES]),
+            half_length=model.geom_size[geoms, 1] + radius,  # with the capsule's caps
+            radius=radius,
+        )
         self.hand_act = np.array([model.actuator(f"{j}_servo").id for j in C.HAND_JOINT_NAMES])
-        n = len(self.pad_geoms)
+        n = len(geoms)
         self.wrench_hist = History(HISTORY, (n, 6))
         self.torque_hist = History(HISTORY, (len(self.hand_act),))
         self.tactile_mask = np.ones(n, dtype=np.float32)

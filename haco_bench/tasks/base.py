@@ -104,13 +104,19 @@ def robot_normal_forces(
     if n == 0:
         return out
     g = data.contact.geom[:n]
-    grp = group_of_geom[g]
-    # a grouped geom on one side, a robot geom on the other (g[:, ::-1]: the other side)
-    hit = np.flatnonzero(((grp >= 0) & robot_geom[g[:, ::-1]]).any(axis=1))
+    hit = np.flatnonzero(contacts_between(g, group_of_geom >= 0, robot_geom))
     if hit.size == 0:
         return out
-    np.add.at(out, grp[hit].max(axis=1), normal_forces(model, data, hit))  # in contact order
+    grp = group_of_geom[g[hit]].max(axis=1)  # the grouped geom's group (the other is -1)
+    np.add.at(out, grp, normal_forces(model, data, hit))  # in contact order
     return out
+
+
+def contacts_between(geoms: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(ncon,) bool: which contacts (rows of their (ncon, 2) geom pairs ``geoms``) are
+    between a geom of ``first`` and one of ``second`` ((ngeom,) bool masks), either way
+    round."""
+    return (first[geoms] & second[geoms[:, ::-1]]).any(axis=1)
 
 
 def geom_sets_touch(
@@ -119,7 +125,7 @@ def geom_sets_touch(
     """Some active contact is between a geom of ``first`` and one of ``second`` ((ngeom,)
     bool masks). ``geoms``: the contacts' (ncon, 2) geom pairs, if already fetched."""
     g = data.contact.geom[: data.ncon] if geoms is None else geoms
-    return bool((first[g] & second[g[:, ::-1]]).any())
+    return bool(contacts_between(g, first, second).any())
 
 
 def uniform(rng: np.random.Generator, lohi: tuple[float, float]) -> float:

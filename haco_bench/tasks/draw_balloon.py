@@ -71,7 +71,14 @@ from haco_bench.sim import constants as C
 from haco_bench.sim.contacts import normal_forces
 from haco_bench.sim.poses import BARREL_AXIS, BARREL_TOUCH, BRACE_ROT, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, set_free_pose, uniform
+from haco_bench.tasks.base import (
+    Task,
+    TaskStatus,
+    contacts_between,
+    robot_geoms,
+    set_free_pose,
+    uniform,
+)
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _RING_SEGMENTS = 12
@@ -433,8 +440,7 @@ class DrawBalloon(Task):
         skin0 = g0 == self.skin
         other = np.where(skin0, g1, g0)  # of a skin contact: what touches the skin
         skin = np.flatnonzero((skin0 | (g1 == self.skin)) & ~self.stand_geom[other])
-        rh = self.right_hand_geom
-        grip = np.flatnonzero((self.pen_geom[g0] & rh[g1]) | (self.pen_geom[g1] & rh[g0]))
+        grip = np.flatnonzero(contacts_between(g, self.pen_geom, self.right_hand_geom))
         if len(skin) == 0 and len(grip) == 0:
             return out
         fn_all = normal_forces(model, data, np.concatenate([skin, grip]))

@@ -83,6 +83,7 @@ from haco_bench.sim.robot import EE_POS, TABLE_Z
 from haco_bench.tasks.base import (
     Task,
     TaskStatus,
+    contacts_between,
     robot_geoms,
     robot_normal_forces,
     set_free_pose,
@@ -512,8 +513,7 @@ class SqueezeToothpaste(Task):
         if n == 0:
             return 0.0
         g = data.contact.geom[:n]
-        on_brush = self.brush_geom_mask[g]
-        hit = np.flatnonzero((on_brush & self.robot_geom[g[:, ::-1]]).any(axis=1))
+        hit = np.flatnonzero(contacts_between(g, self.brush_geom_mask, self.robot_geom))
         if hit.size == 0:
             return 0.0
         # contact frame rows: normal (geom1 -> geom2), tangents; the force acts on geom2;
@@ -521,8 +521,9 @@ class SqueezeToothpaste(Task):
         f = contact_forces(model, data, hit)[:, None, :3]
         up = np.matmul(f, data.contact.frame[hit].reshape(-1, 3, 3))[:, 0, 2]
         lift = 0.0
-        for z, brush_second in zip(up.tolist(), on_brush[hit, 1].tolist(), strict=True):
-            lift += z if brush_second else -z  # in contact order
+        brush_second = self.brush_geom_mask[g[hit, 1]].tolist()
+        for z, second in zip(up.tolist(), brush_second, strict=True):
+            lift += z if second else -z  # in contact order
         return float(lift)
 
     # ------------------------------------------------------------------------- judging

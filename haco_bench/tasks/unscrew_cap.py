@@ -59,7 +59,7 @@ import numpy as np
 from haco_bench.sim import constants as C
 from haco_bench.sim.contacts import normal_forces
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, uniform
+from haco_bench.tasks.base import Task, TaskStatus, contacts_between, robot_geoms, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
@@ -380,15 +380,14 @@ class UnscrewCap(Task):
         if n == 0:
             return 0.0, 0.0, 0.0
         g = data.contact.geom[:n]
-        grp = self.load_group[g]
-        hit = np.flatnonzero(((grp >= 0) & self.robot_geom[g[:, ::-1]]).any(axis=1))
+        hit = np.flatnonzero(contacts_between(g, self.load_group >= 0, self.robot_geom))
         if hit.size == 0:
             return 0.0, 0.0, 0.0
         axis = data.xmat[self.bottle].reshape(3, 3)[:, 2]
         radial = (g[hit] == self.wall).any(axis=1) & (
             np.abs(data.contact.frame[hit, :3] @ axis) < 0.5
         )
-        part = np.where(grp[hit].max(axis=1) == 1, 2, np.where(radial, 0, 1))
+        part = np.where(self.load_group[g[hit]].max(axis=1) == 1, 2, np.where(radial, 0, 1))
         np.add.at(out, part, normal_forces(model, data, hit))  # in contact order
         return float(out[0]), float(out[1]), float(out[2])
 
