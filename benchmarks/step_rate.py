@@ -13,9 +13,9 @@ whose speed drifts (a shared VM) slows both alike.
         [--repeats 3] [--no-workers] [--no-cameras] [--profile]
 
 ``--profile`` adds, per task and phase, where a control step's time goes (µs per step):
-physics, IK, servo commands, action handling, haptics (wrench, deformation, joint
-torque, histories), task checks, observation assembly, info and rendering. Each
-component is timed by wrapping the function the env calls (a few hundred ns per call),
+physics, IK, servo commands, action handling, haptics (the pads' wrench and
+deformation, joint torque, histories), task checks, observation assembly, info and
+rendering. Each component is timed by wrapping the function the env calls (a few hundred ns per call),
 so the rows add up to the timed step; "other" is the step's own glue.
 """
 
@@ -123,8 +123,7 @@ def measure_median(
 
 # component -> where the env reaches it: (object or module, attribute name, owner)
 PROFILE_ROWS = (
-    "physics", "ik", "servo", "action handling", "haptics: wrench", "haptics: deform",
-    "haptics: torque", "haptics: histories", "haptics: other", "task checks",
+    "physics", "ik", "servo", "action handling", "haptics: pads", "haptics: torque", "haptics: histories", "haptics: other", "task checks",
     "observation", "info", "rendering", "other",
 )  # fmt: skip
 
@@ -182,8 +181,7 @@ def profile(task: str, phase: str, steps: int, cameras: tuple[str, ...] = (), se
         (env_base, "validate_action", t.wrap("action handling", env_base.validate_action)),
         (env_base, "clip_action", t.wrap("action handling", env_base.clip_action)),
         (env_base, "rot6d_to_mat", t.wrap("action handling", env_base.rot6d_to_mat)),
-        (sensing_suite, "fingertip_wrench", t.wrap("haptics: wrench", sensing_suite.fingertip_wrench)),
-        (sensing_suite, "deformation_maps", t.wrap("haptics: deform", sensing_suite.deformation_maps)),
+        (sensing_suite, "pad_readings", t.wrap("haptics: pads", sensing_suite.pad_readings)),
         (sensing_suite, "hand_joint_torques", t.wrap("haptics: torque", sensing_suite.hand_joint_torques)),
         (hap.wrench_hist, "push", t.wrap("haptics: histories", hap.wrench_hist.push)),
         (hap.torque_hist, "push", t.wrap("haptics: histories", hap.torque_hist.push)),
@@ -205,7 +203,7 @@ def profile(task: str, phase: str, steps: int, cameras: tuple[str, ...] = (), se
     env.close()
     us = {k: v * 1e6 / n for k, v in t.total.items()}
     # nested timers: report each component's own time
-    sub = ("haptics: wrench", "haptics: deform", "haptics: torque", "haptics: histories")
+    sub = ("haptics: pads", "haptics: torque", "haptics: histories")
     us["haptics: other"] -= sum(us[k] for k in sub)
     us["observation"] -= us["rendering"]
     us["other"] = step_s * 1e6 / n - sum(v for k, v in us.items() if k != "other")

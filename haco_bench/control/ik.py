@@ -31,6 +31,7 @@ import daqp
 import mujoco
 import numpy as np
 
+from haco_bench.control.ik_kernel import pair_points, qp_terms
 from haco_bench.sim import constants as C
 from haco_bench.sim.scene import new_spec
 
@@ -85,11 +86,11 @@ class ArmIK:
         self._sites = [m.site(s).id for s in C.EE_SITES]
         self.posture = np.zeros(m.nv)
         self._no_rows = (np.empty((0, m.nv)), np.empty(0))
-        self._jac = np.empty((2, 3, m.nv))
         self._site_jac = np.empty((12, m.nv))  # left site (linear, angular), then right
         self._err = np.empty(12)
         self._quat = np.empty((3, 4))
         self._cost = np.array(([POSITION_COST] * 3 + [ORIENTATION_COST] * 3) * 2)
+        self._cost_col = self._cost[:, None]
         self._diag = POSTURE_COST**2 + DAMPING
         # γ_q q_min, γ_q q_max: the joint-limit bounds are these less γ_q q
         self._gain_lower, self._gain_upper = JOINT_LIMIT_GAIN * m.jnt_range[joints].T
@@ -118,7 +119,7 @@ class ArmIK:
         for _ in range(self.iterations):
             self.data.qpos += self._displacement(targets, step)
             self._update()
-        return self.q.copy()
+        return self.q  # (a new array: `q` gathers)
 
     def _update(self) -> None:
         mujoco.mj_kinematics(self.model, self.data)
@@ -141,17 +142,18 @@ class ArmIK:
     def _displacement(self, targets, step: float) -> np.ndarray:
         q = self.data.qpos
         jac, err = self._residual(targets)
-        wj = self._cost[:, None] * jac
+        wj = self._cost_col * jac
         we = self._cost * err
-        H = wj.T @ wj
-        H.flat[:: q.size + 1] += self._diag + LM_DAMPING * float(we @ we)
-        c = POSTURE_COST**2 * (q - self.posture) - we @ wj
-        vmax = C.ARM_MAX_SPEED * step
-        bu = np.minimum(vmax, self._gain_upper - JOINT_LIMIT_GAIN * q)
-        bl = np.maximum(-vmax, self._gain_lower - JOINT_LIMIT_GAIN * q)
         G, h = self._collision_rows(step)
-        if h.size:
-            bu, bl = np.concatenate([bu, h]), np.concatenate([bl, np.full(h.size, -1e30)])
+        nv, k = q.size, h.size
+        H, c, bu, bl = wj.T @ wj, np.empty(nv), np.empty(nv + k), np.empty(nv + k)
+        qp_terms(
+            H, self._diag + LM_DAMPING * float(we @ we), we @ wj, q, self.posture,
+            POSTURE_COST**2, C.ARM_MAX_SPEED * step, JOINT_LIMIT_GAIN, self._gain_lower,
+            self._gain_upper, c, bu, bl,
+        )  # fmt: skip
+        if k:
+            bu[nv:], bl[nv:] = h, -1e30
         dq, _, flag, _ = daqp.solve(H, c, G, bu, bl, np.zeros(bu.size, np.intc))
         if flag <= 0:
             raise IKFailed(f"IK: daqp found no solution (exit flag {flag})")
@@ -161,28 +163,28 @@ class ArmIK:
         """Rows G Δq ≤ h, one per checked pair nearer than the detection distance."""
         m, d = self.model, self.data
         mujoco.mj_collision(m, d)
-        if d.ncon == 0:
+        n = d.ncon
+        if n == 0:
             return self._no_rows
         con = d.contact
-        geom, dist, pos, frame = con.geom, con.dist, con.pos, con.frame
+        dist = con.dist[:n].tolist()
         nearest: dict[tuple[int, int], int] = {}  # a pair's contact of least distance
-        for i in range(d.ncon):
+        for i, (g1, g2) in enumerate(con.geom[:n].tolist()):
             if dist[i] >= COLLISION_DETECTION_DISTANCE:  # a pair's margins add up
                 continue
-            key = (int(geom[i, 0]), int(geom[i, 1]))
-            if key not in nearest or dist[i] < dist[nearest[key]]:
-                nearest[key] = i
+            if (g1, g2) not in nearest or dist[i] < dist[nearest[(g1, g2)]]:
+                nearest[(g1, g2)] = i
         if not nearest:
             return self._no_rows
-        G = np.empty((len(nearest), m.nv))
-        h = np.empty(len(nearest))
-        jac = self._jac
-        for n, ((g1, g2), i) in enumerate(nearest.items()):
-            normal = frame[i, :3]  # from geom 1 toward geom 2
-            half = 0.5 * dist[i] * normal
-            mujoco.mj_jac(m, d, jac[0], None, pos[i] - half, m.geom_bodyid[g1])
-            mujoco.mj_jac(m, d, jac[1], None, pos[i] + half, m.geom_bodyid[g2])
-            G[n] = normal @ (jac[0] - jac[1])  # −(approach speed of the pair)·dt
-            gap = dist[i] - COLLISION_MIN_DISTANCE
-            h[n] = COLLISION_GAIN * gap / step if gap > 0 else 0.0
+        k = len(nearest)
+        ends, normal, h = np.empty((k, 2, 3)), np.empty((k, 3)), np.empty(k)
+        pair_points(
+            np.array(list(nearest.values())), con.pos, con.frame, con.dist, ends, normal, h,
+            COLLISION_MIN_DISTANCE, COLLISION_GAIN, step,
+        )  # fmt: skip
+        jac = np.empty((k, 2, 3, m.nv))
+        for p, (g1, g2) in enumerate(nearest):
+            mujoco.mj_jac(m, d, jac[p, 0], None, ends[p, 0], m.geom_bodyid[g1])
+            mujoco.mj_jac(m, d, jac[p, 1], None, ends[p, 1], m.geom_bodyid[g2])
+        G = np.matmul(normal[:, None, :], jac[:, 0] - jac[:, 1])[:, 0]  # −(approach speed)·dt
         return G, h

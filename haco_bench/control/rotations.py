@@ -14,7 +14,7 @@ def mat_to_rot6d(mat: npt.ArrayLike) -> np.ndarray:
 
 def rot6d_to_mat(r6: npt.ArrayLike, eps: float = 1e-6) -> np.ndarray | None:
     """(6,) -> (3, 3) by Gram-Schmidt; None when the two columns are degenerate."""
-    a0, a1, a2, b0, b1, b2 = (float(v) for v in np.asarray(r6, dtype=np.float64))
+    a0, a1, a2, b0, b1, b2 = np.asarray(r6, dtype=np.float64).tolist()
     na = (a0 * a0 + a1 * a1 + a2 * a2) ** 0.5
     if na < eps:
         return None

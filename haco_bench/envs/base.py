@@ -35,6 +35,10 @@ from haco_bench.tasks.base import Task, compiled_model, task_class
 
 SETTLE_S = 0.1  # physics time after reset before the first observation (objects settle)
 _ROT6D_ENTRIES = [0, 3, 6, 1, 4, 7]  # columns 0 and 1 of a row-major 3x3 (`mat_to_rot6d`)
+_EE_POS = [ACTION_SLICES[f"{s}_ee_pos"] for s in SIDES]
+_EE_ROT6D = [ACTION_SLICES[f"{s}_ee_rot6d"] for s in SIDES]
+_HAND_Q = slice(ACTION_SLICES["left_hand_q"].start, ACTION_SLICES["right_hand_q"].stop)
+assert ACTION_SLICES["left_hand_q"].stop == ACTION_SLICES["right_hand_q"].start
 
 
 @functools.lru_cache(maxsize=16)
@@ -152,11 +156,23 @@ class HACoEnv(gym.Env):
         self._q_state, self._v_state = j(order), d(order)
         self._q_arm, self._q_hand = j(C.ARM_JOINT_NAMES), j(C.HAND_JOINT_NAMES)
         self._ee_sites = [self.model.site(s).id for s in C.EE_SITES]
+        # the state's EE block, [pos 3, rot6d 6] per EE: gathers from site_xpos, site_xmat
+        ee0 = len(self._q_state) + len(self._v_state)
+        self._ee_gather = [
+            (field, np.array(idx), slice(start, start + len(idx)))
+            for k, site in enumerate(self._ee_sites)
+            for field, idx, start in (
+                ("site_xpos", [3 * site + i for i in range(3)], ee0 + 9 * k),
+                ("site_xmat", [9 * site + i for i in _ROT6D_ENTRIES], ee0 + 9 * k + 3),
+            )
+        ]
+        self._state = np.empty(ee0 + 9 * len(self._ee_sites))
         self._renderer: mujoco.Renderer | None = None
         self._mosaic_renderer: mujoco.Renderer | None = None
 
         low, high = action_bounds()
         self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self._action_bounds = low.astype(np.float64), high.astype(np.float64)  # exact
         inf = np.inf
         bounds = {
             "tactile/deform": (0.0, inf),
@@ -219,18 +235,17 @@ class HACoEnv(gym.Env):
                 "HACoEnv.step() called before reset(); call env.reset(seed=...) first"
             )
         a = validate_action(action)  # raises before anything changes
-        a, n_clipped = clip_action(a, self.action_space.low, self.action_space.high)
+        a, n_clipped = clip_action(a, *self._action_bounds)
         targets, degenerate = [], 0
-        for k, side in enumerate(C.SIDES):
-            rot = rot6d_to_mat(a[ACTION_SLICES[f"{side}_ee_rot6d"]])
+        for k in range(len(SIDES)):
+            rot = rot6d_to_mat(a[_EE_ROT6D[k]])
             if rot is None:
                 degenerate += 1
             else:
                 self._rot_targets[k] = rot
-            targets.append((a[ACTION_SLICES[f"{side}_ee_pos"]], self._rot_targets[k]))
+            targets.append((a[_EE_POS[k]], self._rot_targets[k]))
         q_arm = self.ik.solve(targets)
-        q_hand = np.concatenate([a[ACTION_SLICES["left_hand_q"]], a[ACTION_SLICES["right_hand_q"]]])
-        self.servos.command(self.data, q_arm, q_hand)
+        self.servos.command(self.data, q_arm, a[_HAND_Q])  # left hand, then right
         mujoco.mj_step(self.model, self.data, self.n_substeps)
         self.task.after_step(self.model, self.data)
         self.haptics.update(self.data)
@@ -266,12 +281,13 @@ class HACoEnv(gym.Env):
 
     # ------------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:
-        d = self.data
+        d, state = self.data, self._state
+        nq, nv = len(self._q_state), len(self._v_state)
+        np.take(d.qpos, self._q_state, out=state[:nq], mode="clip")  # (ids are in range)
+        np.take(d.qvel, self._v_state, out=state[nq : nq + nv], mode="clip")
         # per EE: position, then rot6d (the rotation matrix's columns 0 and 1)
-        ee = np.concatenate(
-            [d.site_xpos[self._ee_sites], d.site_xmat[self._ee_sites][:, _ROT6D_ENTRIES]], axis=1
-        )
-        state = np.concatenate([d.qpos[self._q_state], d.qvel[self._v_state], ee.ravel()])
+        for field, idx, slot in self._ee_gather:
+            np.take(getattr(d, field), idx, out=state[slot], mode="clip")
         obs = {f"images/{c}": img for c, img in self._render_views().items()}
         obs |= {
             "state": state.astype(np.float32),

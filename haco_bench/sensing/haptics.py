@@ -4,7 +4,9 @@ Pad frame (one site per pad, made in ``sim/hand.py``): z = outward palmar normal
 pad, x = along the digit toward the tip, y = z × x. A wrench is the force (N) and torque
 (N·m, about the pad site) that the pad exerts on what it touches, so pressing an object
 reads +Fz. Pad contacts are selected with numpy and their forces gathered at once
-(``sim.contacts``), with no Python loop over pads or contacts.
+(``sim.contacts``), with no Python loop over pads or contacts. `pad_readings`, what the
+env reads each step, computes both channels in one compiled pass (``pad_kernel``) that
+gives these functions' numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from haco_bench.sensing.pad_kernel import pad_readings_kernel
 from haco_bench.sim.contacts import contact_forces
 
 # Levi-Civita symbol: a × b = ε_ijk a_j b_k, one einsum over many rows
@@ -160,3 +163,26 @@ def deformation_maps(
     for k, p in enumerate(pad.tolist()):
         np.maximum(maps[p], patch[k], out=maps[p])
     return maps * 1e3
+
+
+def pad_readings(
+    model: mujoco.MjModel, data: mujoco.MjData, pads: Pads, res: int, mask: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """`fingertip_wrench` (n_pads, 6) and `deformation_maps` (n_pads, R, R) as float32
+    times ``mask`` (n_pads,) float32, in one compiled pass (elliptic cones; the numpy
+    functions otherwise)."""
+    n = len(pads.sites)
+    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+        contacts = pad_contacts(data, pads)
+        deform = deformation_maps(data, pads, res, contacts).astype(np.float32)
+        deform *= mask[:, None, None]
+        return fingertip_wrench(model, data, pads, contacts), deform
+    u, v, cell2 = pads.grids(res)
+    wrench, deform = np.zeros((n, 6)), np.zeros((n, res, res), np.float32)
+    con = data.contact
+    pad_readings_kernel(
+        data.ncon, con.geom, con.dist, con.pos, con.frame, con.efc_address, con.dim,
+        data.efc_force, data.site_xpos, data.site_xmat, pads.of_geom, pads.sites,
+        pads.radius, u, v, cell2, mask, wrench, deform,
+    )  # fmt: skip
+    return wrench, deform

@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from haco_bench.sensing.haptics import Pads, deformation_maps, fingertip_wrench, pad_contacts
+from haco_bench.sensing.haptics import Pads, pad_readings
 from haco_bench.sensing.history import History
 from haco_bench.sensing.noise import WrenchNoise
 from haco_bench.sensing.torque import hand_joint_torques
@@ -75,12 +75,11 @@ class HapticSuite:
         self.torque_hist.push(self._masked_torque())
 
     def _read(self, data: mujoco.MjData) -> None:
-        contacts = pad_contacts(data, self.pads)
-        self.wrench = fingertip_wrench(self.model, data, self.pads, contacts)
+        self.wrench, self.deform = pad_readings(
+            self.model, data, self.pads, self.res, self.tactile_mask
+        )
         sensed = self.wrench if self.noise is None else self.noise.apply(self.wrench)
         self.sensed_wrench = sensed * self.tactile_mask[:, None]
-        self.deform = deformation_maps(data, self.pads, self.res, contacts).astype(np.float32)
-        self.deform *= self.tactile_mask[:, None, None]
         self.torque = hand_joint_torques(data, self.hand_act)
 
     def _masked_torque(self) -> np.ndarray:
@@ -88,4 +87,5 @@ class HapticSuite:
 
     def fingertip_force(self) -> np.ndarray:
         """(10,) contact force magnitude N per pad (true value, for metrics; not masked)."""
-        return np.linalg.norm(self.wrench[:, :3], axis=1)
+        f = self.wrench[:, :3]
+        return np.sqrt(np.add.reduce(f * f, axis=1))  # np.linalg.norm's own sum, unwrapped

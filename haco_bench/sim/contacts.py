@@ -4,12 +4,14 @@ With an elliptic friction cone (every HACo task) a contact's constraint rows hol
 force in the contact frame (normal, then tangential and torsional), which is what
 `mj_contactForce` copies; a gather over those rows gives the same numbers without one
 Python call per contact. With a pyramidal cone the forces are decoded by MuJoCo, one call
-per contact.
+per contact. The compiled scans below serve the task checks: one pass over the contacts
+in place of a dozen numpy calls per step.
 """
 
 from __future__ import annotations
 
 import mujoco
+import numba
 import numpy as np
 
 _AXES = np.arange(6)
@@ -43,3 +45,50 @@ def normal_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -
     live = adr >= 0
     out[live] = data.efc_force[adr[live]]
     return out
+
+
+def all_normal_forces(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """(ncon,) normal force N of every active contact, in contact order (`normal_forces`
+    of all of them)."""
+    n = data.ncon
+    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+        return normal_forces(model, data, np.arange(n))
+    out = np.empty(n)
+    _gather_normals(n, data.contact.efc_address, data.efc_force, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _gather_normals(n, efc_address, efc_force, out):
+    for c in range(n):
+        adr = efc_address[c]
+        out[c] = efc_force[adr] if adr >= 0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def grouped_forces(n, geom, force, group_of_geom, other_geom, out):
+    """Add to ``out`` (groups,) the ``force`` (ncon,) of each contact between a geom of a
+    group (``group_of_geom`` (ngeom,), -1 for none) and one of ``other_geom`` ((ngeom,)
+    bool), in contact order; returns how many contacts counted."""
+    hits = 0
+    for c in range(n):
+        g1, g2 = geom[c, 0], geom[c, 1]
+        if group_of_geom[g1] >= 0 and other_geom[g2]:
+            out[group_of_geom[g1]] += force[c]
+        elif group_of_geom[g2] >= 0 and other_geom[g1]:
+            out[group_of_geom[g2]] += force[c]
+        else:
+            continue
+        hits += 1
+    return hits
+
+
+@numba.njit(cache=True, nogil=True)
+def sets_touch(n, geom, first, second):
+    """Some of the first ``n`` contacts is between a geom of ``first`` and one of
+    ``second`` ((ngeom,) bool masks), either way round."""
+    for c in range(n):
+        g1, g2 = geom[c, 0], geom[c, 1]
+        if (first[g1] and second[g2]) or (first[g2] and second[g1]):
+            return True
+    return False

@@ -13,7 +13,7 @@ import numpy as np
 
 from haco_bench.errors import UnknownTask
 from haco_bench.sim import constants as C
-from haco_bench.sim.contacts import normal_forces
+from haco_bench.sim.contacts import all_normal_forces, grouped_forces, sets_touch
 from haco_bench.sim.scene import new_spec
 from haco_bench.tasks.spec import TaskSpec, load_spec
 
@@ -101,14 +101,9 @@ def robot_normal_forces(
     contacts between a robot geom and a grouped one, in contact order."""
     out = np.zeros(n_groups)
     n = data.ncon
-    if n == 0:
-        return out
-    g = data.contact.geom[:n]
-    hit = np.flatnonzero(contacts_between(g, group_of_geom >= 0, robot_geom))
-    if hit.size == 0:
-        return out
-    grp = group_of_geom[g[hit]].max(axis=1)  # the grouped geom's group (the other is -1)
-    np.add.at(out, grp, normal_forces(model, data, hit))  # in contact order
+    if n:
+        force = all_normal_forces(model, data)
+        grouped_forces(n, data.contact.geom, force, group_of_geom, robot_geom, out)
     return out
 
 
@@ -119,13 +114,10 @@ def contacts_between(geoms: np.ndarray, first: np.ndarray, second: np.ndarray) -
     return (first[geoms] & second[geoms[:, ::-1]]).any(axis=1)
 
 
-def geom_sets_touch(
-    data: mujoco.MjData, first: np.ndarray, second: np.ndarray, geoms: np.ndarray | None = None
-) -> bool:
+def geom_sets_touch(data: mujoco.MjData, first: np.ndarray, second: np.ndarray) -> bool:
     """Some active contact is between a geom of ``first`` and one of ``second`` ((ngeom,)
-    bool masks). ``geoms``: the contacts' (ncon, 2) geom pairs, if already fetched."""
-    g = data.contact.geom[: data.ncon] if geoms is None else geoms
-    return bool(contacts_between(g, first, second).any())
+    bool masks)."""
+    return bool(sets_touch(data.ncon, data.contact.geom, first, second))
 
 
 def uniform(rng: np.random.Generator, lohi: tuple[float, float]) -> float:

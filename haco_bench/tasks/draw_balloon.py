@@ -64,17 +64,17 @@ import dataclasses
 import math
 
 import mujoco
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from haco_bench.sim import constants as C
-from haco_bench.sim.contacts import normal_forces
+from haco_bench.sim.contacts import all_normal_forces
 from haco_bench.sim.poses import BARREL_AXIS, BARREL_TOUCH, BRACE_ROT, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import (
     Task,
     TaskStatus,
-    contacts_between,
     robot_geoms,
     set_free_pose,
     uniform,
@@ -268,14 +268,16 @@ class DrawingScore:
         self._x, self._y = shifted[..., 0].copy(), shifted[..., 1].copy()  # (S, t) each
         self.r_cover2, self.r_on2 = line_radius_m**2, w**2
         self.covered = np.zeros(self._x.shape, bool)
+        self.n_covered = np.zeros(len(self.shifts))  # per shift: template points covered
         self.on = np.zeros(len(self.shifts))
         self.n = 0
 
     def add(self, uv: np.ndarray) -> None:
         """Score one more ink point (2,) m."""
-        d2 = (self._x - uv[0]) ** 2 + (self._y - uv[1]) ** 2  # (S, t)
-        self.covered |= d2 <= self.r_cover2
-        self.on += d2.min(axis=1) <= self.r_on2
+        _score_point(
+            self._x, self._y, float(uv[0]), float(uv[1]), self.r_cover2, self.r_on2,
+            self.covered, self.n_covered, self.on,
+        )  # fmt: skip
         self.n += 1
 
     def best(self, coverage: float, precision: float) -> tuple[float, float, float]:
@@ -283,11 +285,28 @@ class DrawingScore:
         / target) is highest; score is that min, capped at 1."""
         if self.n == 0:
             return 0.0, 0.0, 0.0
-        cov = self.covered.mean(axis=1)
+        cov = self.n_covered / self._x.shape[1]
         prec = self.on / self.n
         score = np.minimum(cov / coverage, prec / precision)
         k = int(np.argmax(score))
         return float(cov[k]), float(prec[k]), float(min(score[k], 1.0))
+
+
+@numba.njit(cache=True, nogil=True)
+def _score_point(x, y, u, v, r_cover2, r_on2, covered, n_covered, on):
+    """One ink point (u, v) against every shifted template point (x, y) (S, t): mark the
+    template points it covers (within the line radius) and count it as on the template
+    for each shift with a template point within one line width."""
+    for s in range(x.shape[0]):
+        near = False
+        for t in range(x.shape[1]):
+            d2 = (x[s, t] - u) ** 2 + (y[s, t] - v) ** 2
+            if d2 <= r_cover2 and not covered[s, t]:
+                covered[s, t] = True
+                n_covered[s] += 1.0
+            near = near or d2 <= r_on2
+        if near:
+            on[s] += 1.0
 
 
 class DrawBalloon(Task):
@@ -430,35 +449,22 @@ class DrawBalloon(Task):
         None, the worst contact's normal force / its `pop_force_n` and indentation / its
         `over_deform_depth_m`, whether the right hand touches the marker and whether its
         contacts could carry the marker's weight by friction (Σ μ F_n ≥ m g)."""
-        out = dict(tip_f=0.0, tip_pen=0.0, point=None, pop=0.0, deform=0.0, touch=False, held=False)
         n = data.ncon
         if n == 0:
-            return out
+            return dict(
+                tip_f=0.0, tip_pen=0.0, point=None, pop=0.0, deform=0.0, touch=False, held=False
+            )
         con = data.contact
-        g = con.geom[:n]
-        g0, g1 = g[:, 0], g[:, 1]
-        skin0 = g0 == self.skin
-        other = np.where(skin0, g1, g0)  # of a skin contact: what touches the skin
-        skin = np.flatnonzero((skin0 | (g1 == self.skin)) & ~self.stand_geom[other])
-        grip = np.flatnonzero(contacts_between(g, self.pen_geom, self.right_hand_geom))
-        if len(skin) == 0 and len(grip) == 0:
-            return out
-        fn_all = normal_forces(model, data, np.concatenate([skin, grip]))
-        if len(skin):
-            other, fn = other[skin], fn_all[: len(skin)]
-            depth = np.maximum(-con.dist[skin], 0.0)
-            out["pop"] = float(np.max(fn / self._f_pop[other]))
-            out["deform"] = float(np.max(depth / self._d_max[other]))
-            tip = np.flatnonzero(other == self.tip)
-            if len(tip):
-                k = tip[np.argmax(fn[tip])]
-                out["tip_f"], out["tip_pen"] = float(fn[tip].sum()), float(depth[k])
-                out["point"] = con.pos[skin[k]].copy()
-        out["touch"] = len(grip) > 0
-        if out["touch"]:  # (no grip carries nothing: not held)
-            carry = float(con.friction[grip, 0] @ fn_all[len(skin) :])
-            out["held"] = carry >= self.pen_weight_n
-        return out
+        tip_f, tip_pen, tip_c, pop, deform, grips, carry = _scan(
+            n, con.geom, con.dist, con.friction, all_normal_forces(model, data), self.skin,
+            self.tip, self.stand_geom, self.pen_geom, self.right_hand_geom, self._f_pop,
+            self._d_max,
+        )  # fmt: skip
+        return dict(
+            tip_f=tip_f, tip_pen=tip_pen, point=con.pos[tip_c].copy() if tip_c >= 0 else None,
+            pop=pop, deform=deform, touch=grips > 0,
+            held=grips > 0 and carry >= self.pen_weight_n,  # (no grip carries nothing)
+        )  # fmt: skip
 
     def _pen_in_palm(self, data) -> tuple[np.ndarray, np.ndarray]:
         rp = data.xmat[self.right_palm].reshape(3, 3)
@@ -572,6 +578,33 @@ class DrawBalloon(Task):
             "pen_tip": data.site_xpos[self.tip_site].copy(),
             "coverage": np.array(self._best[0]),
         }
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan(n, geom, dist, friction, fn, skin, tip, stand_geom, pen_geom, hand_geom, f_pop, d_max):
+    """One pass over the contacts for `DrawBalloon._scan_contacts`: (tip force N, the
+    indentation m of the tip's strongest skin contact and that contact's id or -1, the
+    largest force / pop force and indentation / limit over skin contacts, the number of
+    hand-marker contacts and Σ μ F_n over them)."""
+    tip_f = tip_pen = pop = deform = carry = 0.0
+    tip_c, grips, tip_best = -1, 0, -1.0
+    for c in range(n):
+        g1, g2 = geom[c, 0], geom[c, 1]
+        if g1 == skin or g2 == skin:
+            other = g2 if g1 == skin else g1
+            if stand_geom[other]:
+                continue
+            depth = max(-dist[c], 0.0)
+            pop = max(pop, fn[c] / f_pop[other])
+            deform = max(deform, depth / d_max[other])
+            if other == tip:
+                tip_f += fn[c]
+                if fn[c] > tip_best:
+                    tip_best, tip_c, tip_pen = fn[c], c, depth
+        elif (pen_geom[g1] and hand_geom[g2]) or (pen_geom[g2] and hand_geom[g1]):
+            grips += 1
+            carry += friction[c, 0] * fn[c]
+    return tip_f, tip_pen, tip_c, pop, deform, grips, carry
 
 
 def _tangent_capsule_quat(a: float) -> tuple[float, float, float, float]:

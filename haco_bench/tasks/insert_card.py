@@ -350,13 +350,12 @@ class InsertCard(Task):
         geo = self.geometry(data)
         moved = float(np.linalg.norm((self._mid(*self.a.ends(data)) - self._a_start)[:2]))
         low = min(data.xpos[self.a.strips, 2].min(), data.xpos[self.b.strips, 2].min())
-        g = data.contact.geom[: data.ncon]
-        left_b = geom_sets_touch(data, self.left_geom, self.b_geom, g)
-        pads_b = geom_sets_touch(data, self.left_pads, self.b_geom, g)
-        right_b = geom_sets_touch(data, self.right_geom, self.b_geom, g)
+        left_b = geom_sets_touch(data, self.left_geom, self.b_geom)
+        pads_b = geom_sets_touch(data, self.left_pads, self.b_geom)
+        right_b = geom_sets_touch(data, self.right_geom, self.b_geom)
         # B rests on A: the two touch and B's strips lie above A's
         above = data.xpos[self.b.strips, 2].mean() > data.xpos[self.a.strips, 2].mean()
-        on_a = geom_sets_touch(data, self.a_geom, self.b_geom, g) and bool(above)
+        on_a = geom_sets_touch(data, self.a_geom, self.b_geom) and bool(above)
         self._loose = 0 if left_b or right_b else self._loose + 1
         loose_s = self._loose / self.spec.control_hz
         failure = None

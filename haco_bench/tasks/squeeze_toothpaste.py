@@ -64,12 +64,13 @@ spec ``tasks/squeeze_toothpaste.toml``; ``SqueezeToothpaste(spec)`` takes a
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import mujoco
+import numba
 import numpy as np
 
 from haco_bench.sim import constants as C
-from haco_bench.sim.contacts import contact_forces
 from haco_bench.sim.poses import (
     BARREL_AXIS,
     BARREL_TOUCH,
@@ -83,7 +84,6 @@ from haco_bench.sim.robot import EE_POS, TABLE_Z
 from haco_bench.tasks.base import (
     Task,
     TaskStatus,
-    contacts_between,
     robot_geoms,
     robot_normal_forces,
     set_free_pose,
@@ -94,6 +94,25 @@ from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 _PLATE_HALF = 0.003  # half-thickness of a wall plate, m
 _PLATE_SOLREF = (0.01, 1.0)  # plate contacts: a pad loads the face, not the inside (DESIGN §11)
 _PARK = np.array([0.0, 1.5, -0.5])  # where unreleased paste waits (below the floor, apart)
+
+
+@numba.njit(cache=True, nogil=True)
+def _brush_lift(n, geom, frame, efc_address, dim, efc_force, brush_geom, robot_geom):
+    """Σ over the robot-brush contacts, in contact order, of the world z of the contact
+    force on the brush (`SqueezeToothpaste.brush_lift_n`): the force acts on geom 2, in
+    the contact frame (rows: normal, tangents), so its world z is Σ_j f_j frame[j, 2]."""
+    lift = 0.0
+    for c in range(n):
+        g1, g2 = geom[c, 0], geom[c, 1]
+        second = brush_geom[g2] and robot_geom[g1]
+        if not (second or (brush_geom[g1] and robot_geom[g2])):
+            continue
+        adr, up = efc_address[c], 0.0
+        if adr >= 0:
+            for j in range(min(dim[c], 3)):
+                up += efc_force[adr + j] * frame[c, 3 * j + 2]
+        lift += up if second else -up
+    return lift
 
 
 def _park_pos(i: int) -> np.ndarray:
@@ -309,10 +328,15 @@ class ToothpastePhysics:
         return r - q.sum(axis=1) / 2
 
     def lost_volume_m3(self, data: mujoco.MjData) -> float:
-        """The tube's volume loss now, from its sections' deformed cross-sections."""
+        """The tube's volume loss now, from its sections' deformed cross-sections
+        (`stadium_area` of each `section_half_gaps`, on plain floats)."""
         t = self.spec.tube
-        area = stadium_area(t.radius_m, self.section_half_gaps(data))
-        return float(((np.pi * t.radius_m**2 - area) * t.section_length_m).sum())
+        r, full, lost = t.radius_m, math.pi * t.radius_m**2, 0.0
+        q = data.qpos[self.wall_q].tolist()  # inward travel of each section's plates
+        for qa, qb in q:
+            a = min(max(r - (qa + qb) / 2, 0.0), r)
+            lost += (full - math.pi * a * (2.0 * r - a)) * t.section_length_m
+        return lost
 
     def emitted_volume_m3(self) -> float:
         return self.released * particle_volume(self.spec.paste.particle_radius_m)
@@ -485,11 +509,12 @@ class SqueezeToothpaste(Task):
     def away(self, data) -> tuple[float, float]:
         """(m) how far the tube has moved over the shelf from where it was laid, and the
         brush in the left palm frame since it was first held."""
-        tube = float(np.linalg.norm(data.xpos[self.tube, :2] - self._tube_ref[:2]))
+        x, y = (data.xpos[self.tube, :2] - self._tube_ref[:2]).tolist()
+        tube = math.sqrt(x * x + y * y)
         if self._brush_ref is None:
             return tube, 0.0
         rel = self._brush_in_palm(data) - self._brush_ref
-        return tube, float(np.linalg.norm(rel))
+        return tube, math.sqrt(float(rel @ rel))
 
     def paste_state(self, model, data) -> tuple[int, int, int]:
         """(resting on the bristles, fallen past them and at rest, still moving) counts of
@@ -512,19 +537,11 @@ class SqueezeToothpaste(Task):
         n = data.ncon
         if n == 0:
             return 0.0
-        g = data.contact.geom[:n]
-        hit = np.flatnonzero(contacts_between(g, self.brush_geom_mask, self.robot_geom))
-        if hit.size == 0:
-            return 0.0
-        # contact frame rows: normal (geom1 -> geom2), tangents; the force acts on geom2;
-        # its world z: (f · frame)[2] (a product per contact, as `frame.T @ f` gives it)
-        f = contact_forces(model, data, hit)[:, None, :3]
-        up = np.matmul(f, data.contact.frame[hit].reshape(-1, 3, 3))[:, 0, 2]
-        lift = 0.0
-        brush_second = self.brush_geom_mask[g[hit, 1]].tolist()
-        for z, second in zip(up.tolist(), brush_second, strict=True):
-            lift += z if second else -z  # in contact order
-        return float(lift)
+        con = data.contact
+        return _brush_lift(
+            n, con.geom, con.frame, con.efc_address, con.dim, data.efc_force,
+            self.brush_geom_mask, self.robot_geom,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------------- judging
     def evaluate(self, model, data) -> TaskStatus:

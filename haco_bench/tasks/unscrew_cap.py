@@ -54,12 +54,13 @@ import dataclasses
 import math
 
 import mujoco
+import numba
 import numpy as np
 
 from haco_bench.sim import constants as C
-from haco_bench.sim.contacts import normal_forces
+from haco_bench.sim.contacts import all_normal_forces
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, contacts_between, robot_geoms, uniform
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
@@ -375,20 +376,15 @@ class UnscrewCap(Task):
         the cap). A contact on the wall geom counts as side wall when its normal is
         within 60° of radial (|n · bottle axis| < 0.5), else as shoulder (the wall's top
         face is the real bottle's shoulder); the neck finish is thick and not counted."""
-        out = np.zeros(3)
         n = data.ncon
         if n == 0:
             return 0.0, 0.0, 0.0
-        g = data.contact.geom[:n]
-        hit = np.flatnonzero(contacts_between(g, self.load_group >= 0, self.robot_geom))
-        if hit.size == 0:
-            return 0.0, 0.0, 0.0
-        axis = data.xmat[self.bottle].reshape(3, 3)[:, 2]
-        radial = (g[hit] == self.wall).any(axis=1) & (
-            np.abs(data.contact.frame[hit, :3] @ axis) < 0.5
-        )
-        part = np.where(self.load_group[g[hit]].max(axis=1) == 1, 2, np.where(radial, 0, 1))
-        np.add.at(out, part, normal_forces(model, data, hit))  # in contact order
+        con = data.contact
+        out = np.zeros(3)
+        _shell_loads(
+            n, con.geom, con.frame, all_normal_forces(model, data), self.load_group,
+            self.robot_geom, self.wall, data.xmat[self.bottle], out,
+        )  # fmt: skip
         return float(out[0]), float(out[1]), float(out[2])
 
     def evaluate(self, model, data) -> TaskStatus:
@@ -451,3 +447,22 @@ class UnscrewCap(Task):
             "cap_turns": np.array(self.turns(data)),
             "threaded": np.array(float(self.threaded(data))),
         }
+
+
+@numba.njit(cache=True, nogil=True)
+def _shell_loads(n, geom, frame, fn, load_group, robot_geom, wall, bottle_xmat, out):
+    """Add each robot contact's normal force on a load group to ``out``: [side wall,
+    shoulder, cap] (`UnscrewCap.shell_loads`), in contact order."""
+    for c in range(n):
+        g1, g2 = geom[c, 0], geom[c, 1]
+        if not (
+            (load_group[g1] >= 0 and robot_geom[g2]) or (load_group[g2] >= 0 and robot_geom[g1])
+        ):
+            continue
+        if max(load_group[g1], load_group[g2]) == 1:
+            part = 2
+        else:  # the bottle's axis is its frame's z: column 2 of the row-major xmat
+            along = frame[c, 0] * bottle_xmat[2] + frame[c, 1] * bottle_xmat[5]
+            along += frame[c, 2] * bottle_xmat[8]
+            part = 0 if (g1 == wall or g2 == wall) and abs(along) < 0.5 else 1
+        out[part] += fn[c]

@@ -1,0 +1,153 @@
+"""The compiled per-step scans (sensing and task checks) give the numbers of the numpy
+expressions they replaced, bit for bit, on live task states. The references below are
+those expressions, kept here as the definition the kernels are held to."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from haco_bench.envs.base import HACoEnv
+from haco_bench.expert import scripted_plan
+from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench, pad_readings
+from haco_bench.sim.contacts import contact_forces, normal_forces
+from haco_bench.tasks.base import contacts_between, geom_sets_touch, robot_normal_forces
+from haco_bench.tasks.draw_balloon import DrawBalloonSpec, DrawingScore, template_strokes
+from haco_bench.tasks.spec import load_spec
+
+TASKS = ["unscrew_cap", "draw_balloon", "squeeze_toothpaste", "open_book", "insert_card"]
+
+
+def _live_states(task: str, steps: int = 60, seed: int = 0):
+    """The env after each step of the task's scripted plan (contacts, loads, slips)."""
+    env = HACoEnv(task=task, cameras=())
+    env.reset(seed=seed)
+    plan = scripted_plan(task)(env)
+    for _ in range(steps):
+        _, _, terminated, _, _ = env.step(next(plan))
+        yield env
+        if terminated:
+            break
+    env.close()
+
+
+def _robot_normal_forces_ref(model, data, group_of_geom, n_groups, robot_geom):
+    out = np.zeros(n_groups)
+    g = data.contact.geom[: data.ncon]
+    hit = np.flatnonzero(contacts_between(g, group_of_geom >= 0, robot_geom))
+    if hit.size:
+        grp = group_of_geom[g[hit]].max(axis=1)
+        np.add.at(out, grp, normal_forces(model, data, hit))
+    return out
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_pad_readings_and_contact_scans_equal_their_numpy_definitions(task: str) -> None:
+    loaded = 0
+    for env in _live_states(task):
+        m, d, suite = env.model, env.data, env.haptics
+        mask = np.ones(len(suite.pads.sites), np.float32)
+        mask[3] = 0.0  # a dropped pad reads zero
+        wrench, deform = pad_readings(m, d, suite.pads, suite.res, mask)
+        assert np.array_equal(wrench, fingertip_wrench(m, d, suite.pads))
+        ref = deformation_maps(d, suite.pads, suite.res).astype(np.float32)
+        assert np.array_equal(deform, ref * mask[:, None, None])
+        loaded += int(np.count_nonzero(deform))
+        robot = env.task.robot_geom if hasattr(env.task, "robot_geom") else None
+        if robot is not None:
+            groups = np.where(robot, -1, np.arange(m.ngeom) % 3)  # every other geom grouped
+            got = robot_normal_forces(m, d, groups, 3, robot)
+            assert np.array_equal(got, _robot_normal_forces_ref(m, d, groups, 3, robot))
+            others = ~robot
+            g = d.contact.geom[: d.ncon]
+            assert geom_sets_touch(d, robot, others) == bool(
+                contacts_between(g, robot, others).any()
+            )
+    assert loaded > 0  # some pad was indented
+
+
+def test_unscrew_cap_shell_loads_equal_their_numpy_definition() -> None:
+    for env in _live_states("unscrew_cap", 80):
+        task, m, d = env.task, env.model, env.data
+        out = np.zeros(3)
+        g = d.contact.geom[: d.ncon]
+        hit = np.flatnonzero(contacts_between(g, task.load_group >= 0, task.robot_geom))
+        if hit.size:
+            axis = d.xmat[task.bottle].reshape(3, 3)[:, 2]
+            radial = (g[hit] == task.wall).any(axis=1) & (
+                np.abs(d.contact.frame[hit, :3] @ axis) < 0.5
+            )
+            part = np.where(task.load_group[g[hit]].max(axis=1) == 1, 2, np.where(radial, 0, 1))
+            np.add.at(out, part, normal_forces(m, d, hit))
+        assert task.shell_loads(m, d) == tuple(out.tolist())
+
+
+def test_draw_balloon_contact_scan_equals_its_numpy_definition() -> None:
+    held = inked = 0
+    for env in _live_states("draw_balloon", 120):
+        task, m, d = env.task, env.model, env.data
+        got = task._scan_contacts(m, d)
+        con, n = d.contact, d.ncon
+        g = con.geom[:n]
+        skin0 = g[:, 0] == task.skin
+        other = np.where(skin0, g[:, 1], g[:, 0])
+        skin = np.flatnonzero((skin0 | (g[:, 1] == task.skin)) & ~task.stand_geom[other])
+        grip = np.flatnonzero(contacts_between(g, task.pen_geom, task.right_hand_geom))
+        if len(skin):
+            fn, oth = normal_forces(m, d, skin), other[skin]
+            depth = np.maximum(-con.dist[skin], 0.0)
+            assert got["pop"] == float(np.max(fn / task._f_pop[oth]))
+            assert got["deform"] == float(np.max(depth / task._d_max[oth]))
+            tip = np.flatnonzero(oth == task.tip)
+            if len(tip):
+                k = tip[np.argmax(fn[tip])]
+                assert got["tip_f"] == pytest.approx(float(fn[tip].sum()), rel=1e-12)
+                assert got["tip_pen"] == float(depth[k])
+                assert np.array_equal(got["point"], con.pos[skin[k]])
+                inked += 1
+        assert got["touch"] == (len(grip) > 0)
+        if len(grip):
+            carry = float(con.friction[grip, 0] @ normal_forces(m, d, grip))
+            assert got["held"] == (carry >= task.pen_weight_n)
+            held += got["held"]
+    assert held > 0 and inked > 0
+
+
+def test_squeeze_toothpaste_brush_lift_equals_its_numpy_definition() -> None:
+    lifted = 0
+    for env in _live_states("squeeze_toothpaste", 80):
+        task, m, d = env.task, env.model, env.data
+        g = d.contact.geom[: d.ncon]
+        hit = np.flatnonzero(contacts_between(g, task.brush_geom_mask, task.robot_geom))
+        lift = 0.0
+        if hit.size:
+            f = contact_forces(m, d, hit)[:, None, :3]
+            up = np.matmul(f, d.contact.frame[hit].reshape(-1, 3, 3))[:, 0, 2]
+            second = task.brush_geom_mask[g[hit, 1]].tolist()
+            for z, brush_is_second in zip(up.tolist(), second, strict=True):
+                lift += z if brush_is_second else -z
+        assert task.brush_lift_n(m, d) == lift
+        lifted += lift > 0
+    assert lifted > 0
+
+
+def test_drawing_score_equals_its_numpy_definition() -> None:
+    spec = load_spec(DrawBalloonSpec, "draw_balloon")
+    template = np.concatenate(template_strokes(spec.template))
+    score = DrawingScore(template, spec.ink.line_radius_m)
+    covered = np.zeros(score._x.shape, bool)
+    on = np.zeros(len(score.shifts))
+    rng = np.random.default_rng(0)
+    for k in range(60):  # ink along the template, off it, and repeated
+        uv = template[rng.integers(len(template))] + rng.normal(0, 0.002, 2)
+        score.add(uv)
+        d2 = (score._x - uv[0]) ** 2 + (score._y - uv[1]) ** 2
+        covered |= d2 <= score.r_cover2
+        on += d2.min(axis=1) <= score.r_on2
+        assert np.array_equal(score.covered, covered) and np.array_equal(score.on, on)
+        assert np.array_equal(score.n_covered, covered.sum(axis=1))
+        cov, prec = covered.mean(axis=1), on / (k + 1)
+        s = np.minimum(cov / spec.template.coverage, prec / spec.template.precision)
+        best = int(np.argmax(s))
+        want = (float(cov[best]), float(prec[best]), float(min(s[best], 1.0)))
+        assert score.best(spec.template.coverage, spec.template.precision) == want
