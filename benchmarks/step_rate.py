@@ -7,7 +7,9 @@ and after each control
 step the raw reference replays `mj_step` × substeps from the state before it with the
 same controls on the same compiled model, so the ratio isolates what the env adds (IK,
 sensing, task checks, rendering); the two timings interleave step by step, so a CPU
-whose speed drifts (a shared VM) slows both alike.
+whose speed drifts (a shared VM) slows both alike. Each task and phase first runs once
+untimed, so the compiled kernels' one-time load at their first call in a process is not
+counted as a per-step cost.
 
     python benchmarks/step_rate.py [--task unscrew_cap|draw_balloon|all] [--steps 300]
         [--repeats 3] [--no-workers] [--no-cameras] [--profile]
@@ -77,9 +79,27 @@ def phase_actions(env: HACoEnv, phase: str, steps: int, seed: int) -> Iterator[n
     return iter(acts)
 
 
+_WARMED: set[tuple[str, str, tuple[str, ...]]] = set()
+
+
+def warm_up(task: str, phase: str, steps: int, cameras: tuple[str, ...] = (), seed: int = 0):
+    """Run the phase once untimed in this process: the compiled kernels load (or, without
+    a cache, compile) at their first call, a one-time cost per process that is not the
+    per-step cost measured here."""
+    if (task, phase, cameras) in _WARMED:
+        return
+    env = HACoEnv(task=task, cameras=cameras)
+    env.reset(seed=seed)
+    for a in phase_actions(env, phase, steps, seed):
+        env.step(a)
+    env.close()
+    _WARMED.add((task, phase, cameras))
+
+
 def measure(
     cameras: tuple[str, ...], phase: str, steps: int, seed: int = 0, task: str = "unscrew_cap"
 ) -> dict:
+    warm_up(task, phase, steps, cameras, seed)
     env = HACoEnv(task=task, cameras=cameras)
     env.reset(seed=seed)
     acts = phase_actions(env, phase, steps, seed)
@@ -169,6 +189,7 @@ def _patched(pairs):
 
 def profile(task: str, phase: str, steps: int, cameras: tuple[str, ...] = (), seed: int = 0):
     """(µs per control step of each PROFILE_ROWS component, steps, mean contacts)."""
+    warm_up(task, phase, steps, cameras, seed)
     env = HACoEnv(task=task, cameras=cameras)
     env.reset(seed=seed)
     acts = phase_actions(env, phase, steps, seed)

@@ -1,5 +1,5 @@
-"""The compiled per-step scans (sensing and task checks) give the numbers of the numpy
-expressions they replaced, bit for bit, on live task states. The references below are
+"""The compiled per-step kernels (sensing, task checks, the env's action and state) give
+the numbers of the numpy expressions they replaced, bit for bit, on live task states. The references below are
 those expressions, kept here as the definition the kernels are held to."""
 
 from __future__ import annotations
@@ -7,9 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from haco_bench.control.actions import action_bounds, clip_action, validate_action
+from haco_bench.envs.assembly import check_and_clip
 from haco_bench.envs.base import HACoEnv
 from haco_bench.expert import scripted_plan
 from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench, pad_readings
+from haco_bench.sensing.pad_kernel import force_terms
 from haco_bench.sim.contacts import contact_forces, normal_forces
 from haco_bench.tasks.base import contacts_between, geom_sets_touch, robot_normal_forces
 from haco_bench.tasks.draw_balloon import DrawBalloonSpec, DrawingScore, template_strokes
@@ -151,3 +154,37 @@ def test_drawing_score_equals_its_numpy_definition() -> None:
         best = int(np.argmax(s))
         want = (float(cov[best]), float(prec[best]), float(min(s[best], 1.0)))
         assert score.best(spec.template.coverage, spec.template.precision) == want
+
+
+def test_action_check_and_clip_equal_validate_and_clip() -> None:
+    low, high = (b.astype(np.float64) for b in action_bounds())
+    rng = np.random.default_rng(0)
+    for dtype in (np.float64, np.float32):
+        for _ in range(200):
+            a = rng.uniform(low - 0.3, high + 0.3).astype(dtype)  # some entries out of range
+            out = np.empty(a.size)
+            n = check_and_clip(a, low, high, out)
+            want, want_n = clip_action(validate_action(a), low, high)
+            assert n == want_n and np.array_equal(out, want)
+        a[7] = np.nan
+        assert check_and_clip(a, low, high, np.empty(a.size)) == -1
+
+
+def test_force_terms_equal_norm_and_sum() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        w = rng.normal(size=(10, 6)) * rng.uniform(0.01, 20)
+        w[rng.random(10) < 0.4] = 0.0  # unloaded pads
+        force = np.empty(10, np.float32)
+        excess = force_terms(w, 3.0, force)
+        ref = np.linalg.norm(w[:, :3], axis=1)
+        assert np.array_equal(force, ref.astype(np.float32))
+        assert excess == float(np.maximum(ref - 3.0, 0.0).sum())
+
+
+def test_state_vector_is_the_concatenated_joint_and_ee_readings() -> None:
+    for env in _live_states("open_book", 5):
+        d, s = env.data, env._ee_sites
+        ee = np.concatenate([d.site_xpos[s], d.site_xmat[s][:, [0, 3, 6, 1, 4, 7]]], axis=1)
+        want = np.concatenate([d.qpos[env._q_state], d.qvel[env._v_state], ee.ravel()])
+        assert np.array_equal(env._observation()["state"], want.astype(np.float32))

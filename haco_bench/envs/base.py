@@ -19,11 +19,14 @@ from haco_bench.control import (
     rot6d_to_mat,
 )
 from haco_bench.control.actions import validate_action
+from haco_bench.envs.assembly import check_and_clip, gather_state
 from haco_bench.errors import EnvArgumentError
 from haco_bench.sensing.noise import WrenchNoise, noise_level
+from haco_bench.sensing.pad_kernel import force_terms
 from haco_bench.sensing.suite import HapticSuite
 from haco_bench.sim import constants as C
 from haco_bench.spaces import (
+    ACTION_DIM,
     ACTION_SLICES,
     DEFAULT_DEFORM_RES,
     DEFAULT_IMAGE_SIZE,
@@ -34,7 +37,7 @@ from haco_bench.spaces import (
 from haco_bench.tasks.base import Task, compiled_model, task_class
 
 SETTLE_S = 0.1  # physics time after reset before the first observation (objects settle)
-_ROT6D_ENTRIES = [0, 3, 6, 1, 4, 7]  # columns 0 and 1 of a row-major 3x3 (`mat_to_rot6d`)
+_ROT6D_ENTRIES = np.array([0, 3, 6, 1, 4, 7])  # columns 0, 1 of a row-major 3x3 (`mat_to_rot6d`)
 _EE_POS = [ACTION_SLICES[f"{s}_ee_pos"] for s in SIDES]
 _EE_ROT6D = [ACTION_SLICES[f"{s}_ee_rot6d"] for s in SIDES]
 _HAND_Q = slice(ACTION_SLICES["left_hand_q"].start, ACTION_SLICES["right_hand_q"].stop)
@@ -156,17 +159,8 @@ class HACoEnv(gym.Env):
         self._q_state, self._v_state = j(order), d(order)
         self._q_arm, self._q_hand = j(C.ARM_JOINT_NAMES), j(C.HAND_JOINT_NAMES)
         self._ee_sites = [self.model.site(s).id for s in C.EE_SITES]
-        # the state's EE block, [pos 3, rot6d 6] per EE: gathers from site_xpos, site_xmat
-        ee0 = len(self._q_state) + len(self._v_state)
-        self._ee_gather = [
-            (field, np.array(idx), slice(start, start + len(idx)))
-            for k, site in enumerate(self._ee_sites)
-            for field, idx, start in (
-                ("site_xpos", [3 * site + i for i in range(3)], ee0 + 9 * k),
-                ("site_xmat", [9 * site + i for i in _ROT6D_ENTRIES], ee0 + 9 * k + 3),
-            )
-        ]
-        self._state = np.empty(ee0 + 9 * len(self._ee_sites))
+        self._ee_site_ids = np.array(self._ee_sites)
+        self._state_dim = len(self._q_state) + len(self._v_state) + 9 * len(self._ee_sites)
         self._renderer: mujoco.Renderer | None = None
         self._mosaic_renderer: mujoco.Renderer | None = None
 
@@ -234,8 +228,17 @@ class HACoEnv(gym.Env):
             raise RuntimeError(
                 "HACoEnv.step() called before reset(); call env.reset(seed=...) first"
             )
-        a = validate_action(action)  # raises before anything changes
-        a, n_clipped = clip_action(a, *self._action_bounds)
+        n_clipped = -1
+        if (
+            type(action) is np.ndarray
+            and action.dtype.char in "fd"
+            and action.shape == (ACTION_DIM,)
+        ):
+            a = np.empty(ACTION_DIM)  # the common case: checked and clipped in one pass
+            n_clipped = check_and_clip(action, *self._action_bounds, a)
+        if n_clipped < 0:
+            a = validate_action(action)  # raises before anything changes
+            a, n_clipped = clip_action(a, *self._action_bounds)
         targets, degenerate = [], 0
         for k in range(len(SIDES)):
             rot = rot6d_to_mat(a[_EE_ROT6D[k]])
@@ -281,16 +284,15 @@ class HACoEnv(gym.Env):
 
     # ------------------------------------------------------------------------ observation
     def _observation(self) -> dict[str, np.ndarray]:
-        d, state = self.data, self._state
-        nq, nv = len(self._q_state), len(self._v_state)
-        np.take(d.qpos, self._q_state, out=state[:nq], mode="clip")  # (ids are in range)
-        np.take(d.qvel, self._v_state, out=state[nq : nq + nv], mode="clip")
+        d, state = self.data, np.empty(self._state_dim, np.float32)
         # per EE: position, then rot6d (the rotation matrix's columns 0 and 1)
-        for field, idx, slot in self._ee_gather:
-            np.take(getattr(d, field), idx, out=state[slot], mode="clip")
+        gather_state(
+            d.qpos, d.qvel, d.site_xpos, d.site_xmat, self._q_state, self._v_state,
+            self._ee_site_ids, _ROT6D_ENTRIES, state,
+        )  # fmt: skip
         obs = {f"images/{c}": img for c, img in self._render_views().items()}
         obs |= {
-            "state": state.astype(np.float32),
+            "state": state,
             "tactile/wrench": self.haptics.wrench_hist.array().transpose(1, 0, 2),
             "tactile/deform": self.haptics.deform.copy(),
             "torque": self.haptics.torque_hist.array(),
@@ -317,13 +319,14 @@ class HACoEnv(gym.Env):
         return views
 
     def _info(self, status, *, clipped: int, degenerate: int, success: bool) -> dict:
-        force = self.haptics.fingertip_force()
+        force = np.empty(len(self.haptics.wrench), np.float32)
+        excess = force_terms(self.haptics.wrench, self.task.spec.safe_force_n, force)
         return {
             "success": bool(success),
             "failure": status.failure,
             "progress": float(status.progress),
-            "fingertip_force": force.astype(np.float32),
-            "excess_force": float(np.maximum(force - self.task.spec.safe_force_n, 0.0).sum()),
+            "fingertip_force": force,
+            "excess_force": float(excess),
             "instruction": self.instruction,
             "action_clipped": clipped,
             "rot6d_degenerate": degenerate,

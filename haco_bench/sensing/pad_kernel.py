@@ -87,3 +87,41 @@ def pad_readings_kernel(
             for i in range(res):
                 for j in range(res):
                     deform[pad, i, j] = np.float32(scratch[pad, i, j] * 1e3) * mask[pad]
+
+
+@numba.njit(cache=True, nogil=True)
+def force_terms(wrench, safe_force, force):
+    """Each pad's force magnitude N, ‖wrench[:, :3]‖, into ``force`` (n,) float32, and
+    Σ max(‖f‖ − ``safe_force``, 0) returned: numpy's `norm` and `sum` of them, with their
+    order of additions (a row of three in turn; numpy's pairwise sum over the pads)."""
+    n = wrench.shape[0]
+    excess = np.empty(n)
+    for p in range(n):
+        mag = np.sqrt(
+            (wrench[p, 0] * wrench[p, 0] + wrench[p, 1] * wrench[p, 1])
+            + wrench[p, 2] * wrench[p, 2]
+        )
+        force[p] = np.float32(mag)
+        excess[p] = max(mag - safe_force, 0.0)
+    return _pairwise_sum(excess)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairwise_sum(a):
+    """numpy's sum of a contiguous float64 array (its pairwise summation, n <= 128)."""
+    n = len(a)
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    assert n <= 128  # numpy splits longer arrays in halves first
+    r = a[:8].copy()
+    top = n - n % 8
+    for i in range(8, top, 8):
+        for j in range(8):
+            r[j] += a[i + j]
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    for i in range(top, n):
+        res += a[i]
+    return res
