@@ -13,4 +13,4 @@ import numpy as np
 
 def hand_joint_torques(data: mujoco.MjData, actuator_ids: np.ndarray) -> np.ndarray:
     """(44,) servo torques N·m of the hand actuators, in HAND_JOINT_NAMES order."""
-    return data.actuator_force[actuator_ids].copy()
+    return data.actuator_force[actuator_ids]  # (a gather: a new array)

@@ -486,8 +486,8 @@ class DrawBalloon(Task):
         """Lay ink at a balloon-frame point (projected onto the skin), scored at once; a
         point within 0.5 mm of the last one adds nothing (the tip resting in place)."""
         radius = float(model.geom_size[self.skin, 0])
-        local = radius * np.asarray(local, float) / max(np.linalg.norm(local), 1e-9)
-        if self.ink and np.linalg.norm(local - self.ink[-1]) < 0.0005:
+        local = radius * np.asarray(local, float) / max(_norm3(local), 1e-9)
+        if self.ink and _norm3(local - self.ink[-1]) < 0.0005:
             return
         self.ink.append(local)
         self._score.add(sphere_to_plane(local, radius)[0])
@@ -510,7 +510,8 @@ class DrawBalloon(Task):
         lim = self.spec.limits
         c = self._contacts(model, data)
         slip_m, slip_deg = self.pen_slip(data)
-        off = float(np.linalg.norm(data.xpos[self.balloon, :2] - model.body_pos[self.stand, :2]))
+        dx, dy = (data.xpos[self.balloon, :2] - model.body_pos[self.stand, :2]).tolist()
+        off = math.sqrt(dx * dx + dy * dy)  # np.linalg.norm's numbers
         vz_b = data.qvel[self.balloon_v + 2]
         vz_p = data.qvel[self.pen_v + 2]
         failure = None
@@ -578,6 +579,12 @@ class DrawBalloon(Task):
             "pen_tip": data.site_xpos[self.tip_site].copy(),
             "coverage": np.array(self._best[0]),
         }
+
+
+def _norm3(v: np.ndarray) -> float:
+    """‖v‖ of a 3-vector on plain floats (np.linalg.norm's numbers, without its overhead)."""
+    x, y, z = v.tolist()
+    return math.sqrt((x * x + y * y) + z * z)
 
 
 @numba.njit(cache=True, nogil=True)
