@@ -4,6 +4,7 @@ those expressions, kept here as the definition the kernels are held to."""
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -51,8 +52,9 @@ def test_pad_readings_and_contact_scans_equal_their_numpy_definitions(task: str)
         m, d, suite = env.model, env.data, env.haptics
         mask = np.ones(len(suite.pads.sites), np.float32)
         mask[3] = 0.0  # a dropped pad reads zero
-        wrench, deform = pad_readings(m, d, suite.pads, suite.res, mask)
+        wrench, masked, deform = pad_readings(m, d, suite.pads, suite.res, mask)
         assert np.array_equal(wrench, fingertip_wrench(m, d, suite.pads))
+        assert np.array_equal(masked, wrench * mask[:, None])
         ref = deformation_maps(d, suite.pads, suite.res).astype(np.float32)
         assert np.array_equal(deform, ref * mask[:, None, None])
         loaded += int(np.count_nonzero(deform))
@@ -83,6 +85,11 @@ def test_unscrew_cap_shell_loads_equal_their_numpy_definition() -> None:
             part = np.where(task.load_group[g[hit]].max(axis=1) == 1, 2, np.where(radial, 0, 1))
             np.add.at(out, part, normal_forces(m, d, hit))
         assert task.shell_loads(m, d) == tuple(out.tolist())
+        pull = 0.0
+        if task.threaded(d) and d.nefc and d.efc_type[0] == mujoco.mjtConstraint.mjCNSTR_EQUALITY:
+            if d.efc_id[0] == task.eq_thread:
+                pull = float(max(0.0, -d.efc_force[0]))
+        assert task.axial_pull_n(d) == pull
 
 
 def test_draw_balloon_contact_scan_equals_its_numpy_definition() -> None:

@@ -31,7 +31,7 @@ import daqp
 import mujoco
 import numpy as np
 
-from haco_bench.control.ik_kernel import pair_points, qp_terms
+from haco_bench.control.ik_kernel import pair_points, qp_terms, weigh_task
 from haco_bench.sim import constants as C
 from haco_bench.sim.scene import new_spec
 
@@ -90,7 +90,8 @@ class ArmIK:
         self._err = np.empty(12)
         self._quat = np.empty((3, 4))
         self._cost = np.array(([POSITION_COST] * 3 + [ORIENTATION_COST] * 3) * 2)
-        self._cost_col = self._cost[:, None]
+        self._weighed = (np.empty((12, m.nv)), np.empty(12))  # w J, w e (`_residual`)
+        self._site_ids = np.array(self._sites)
         self._diag = POSTURE_COST**2 + DAMPING
         # γ_q q_min, γ_q q_max: the joint-limit bounds are these less γ_q q
         self._gain_lower, self._gain_upper = JOINT_LIMIT_GAIN * m.jnt_range[joints].T
@@ -126,24 +127,23 @@ class ArmIK:
         mujoco.mj_comPos(self.model, self.data)
 
     def _residual(self, targets) -> tuple[np.ndarray, np.ndarray]:
-        """Site Jacobians (12, 12: left linear, angular, then right) and pose errors (12,)
-        [p* − p, log(R* Rᵀ)] of both EE sites, world axes."""
+        """Weighted site Jacobians w J (12, 12: left linear, angular, then right) and pose
+        errors w e (12,), e = [p* − p, log(R* Rᵀ)] of both EE sites, world axes."""
         m, d = self.model, self.data
         jac, err, quat = self._site_jac, self._err, self._quat
-        for k, (site, (pos, rot)) in enumerate(zip(self._sites, targets, strict=True)):
+        for k, (site, (_, rot)) in enumerate(zip(self._sites, targets, strict=True)):
             mujoco.mj_jacSite(m, d, jac[6 * k : 6 * k + 3], jac[6 * k + 3 : 6 * k + 6], site)
-            np.subtract(pos, d.site_xpos[site], out=err[6 * k : 6 * k + 3])
             mujoco.mju_mat2Quat(quat[0], np.ascontiguousarray(rot).ravel())
             mujoco.mju_mat2Quat(quat[1], d.site_xmat[site])
             mujoco.mju_subQuat(quat[2, :3], quat[0], quat[1])  # site frame
             mujoco.mju_mulMatVec3(err[6 * k + 3 : 6 * k + 6], d.site_xmat[site], quat[2, :3])
-        return jac, err
+        (left, _), (right, _) = targets
+        weigh_task(jac, err, self._cost, left, right, d.site_xpos, self._site_ids, *self._weighed)
+        return self._weighed
 
     def _displacement(self, targets, step: float) -> np.ndarray:
         q = self.data.qpos
-        jac, err = self._residual(targets)
-        wj = self._cost_col * jac
-        we = self._cost * err
+        wj, we = self._residual(targets)
         G, h = self._collision_rows(step)
         nv, k = q.size, h.size
         H, c, bu, bl = wj.T @ wj, np.empty(nv), np.empty(nv + k), np.empty(nv + k)

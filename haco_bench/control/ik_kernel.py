@@ -41,3 +41,17 @@ def pair_points(rows, pos, frame, dist, ends, normal, bound, min_distance, gain,
             ends[p, 1, i] = pos[c, i] + half
         gap = dist[c] - min_distance
         bound[p] = gain * gap / step if gap > 0 else 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def weigh_task(jac, err, cost, left, right, site_xpos, sites, weighed_jac, weighed_err):
+    """The position rows of ``err`` (12,) (p* − p for the ``left`` and ``right`` targets
+    against ``site_xpos[sites]``; its orientation rows are filled already), then w J into
+    ``weighed_jac`` and w e into ``weighed_err`` with the row weights ``cost``."""
+    for i in range(3):
+        err[i] = left[i] - site_xpos[sites[0], i]
+        err[6 + i] = right[i] - site_xpos[sites[1], i]
+    for r in range(jac.shape[0]):
+        weighed_err[r] = cost[r] * err[r]
+        for j in range(jac.shape[1]):
+            weighed_jac[r, j] = cost[r] * jac[r, j]

@@ -167,22 +167,24 @@ def deformation_maps(
 
 def pad_readings(
     model: mujoco.MjModel, data: mujoco.MjData, pads: Pads, res: int, mask: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """`fingertip_wrench` (n_pads, 6) and `deformation_maps` (n_pads, R, R) as float32
-    times ``mask`` (n_pads,) float32, in one compiled pass (elliptic cones; the numpy
-    functions otherwise)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`fingertip_wrench` (n_pads, 6), the same times ``mask`` (n_pads,) float32, and
+    `deformation_maps` (n_pads, R, R) as float32 times ``mask``, in one compiled pass
+    (elliptic cones; the numpy functions otherwise)."""
     n = len(pads.sites)
     if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
         contacts = pad_contacts(data, pads)
+        wrench = fingertip_wrench(model, data, pads, contacts)
         deform = deformation_maps(data, pads, res, contacts).astype(np.float32)
         deform *= mask[:, None, None]
-        return fingertip_wrench(model, data, pads, contacts), deform
+        return wrench, wrench * mask[:, None], deform
     u, v, cell2 = pads.grids(res)
-    wrench, deform = np.zeros((n, 6)), np.zeros((n, res, res), np.float32)
+    wrench, masked = np.zeros((n, 6)), np.empty((n, 6))
+    deform = np.zeros((n, res, res), np.float32)
     con = data.contact
     pad_readings_kernel(
         data.ncon, con.geom, con.dist, con.pos, con.frame, con.efc_address, con.dim,
         data.efc_force, data.site_xpos, data.site_xmat, pads.of_geom, pads.sites,
-        pads.radius, u, v, cell2, mask, wrench, deform,
+        pads.radius, u, v, cell2, mask, wrench, deform, masked,
     )  # fmt: skip
-    return wrench, deform
+    return wrench, masked, deform

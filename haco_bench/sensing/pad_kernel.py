@@ -18,11 +18,11 @@ import numpy as np
 @numba.njit(cache=True, nogil=True)
 def pad_readings_kernel(
     n, geom, dist, pos, frame, efc_address, dim, efc_force, site_xpos, site_xmat,
-    of_geom, sites, radius, grid_u, grid_v, cell2, mask, wrench, deform,
+    of_geom, sites, radius, grid_u, grid_v, cell2, mask, wrench, deform, masked,
 ):  # fmt: skip
     """Fill ``wrench`` (P, 6) (zeros on entry) with each pad's force N and torque N·m in
-    its pad frame, and ``deform`` (P, R, R) float32 (zeros on entry) with its indentation
-    map in mm times ``mask``. The first ``n`` contacts are read (MjData's contact and
+    its pad frame, ``masked`` (P, 6) with the wrench times ``mask``, and ``deform`` (P, R,
+    R) float32 (zeros on entry) with its indentation map in mm times ``mask``. The first ``n`` contacts are read (MjData's contact and
     constraint arrays, flattened frames)."""
     res = grid_u.shape[1]
     scratch = np.zeros(deform.shape)  # float64: the largest patch per cell, m
@@ -83,6 +83,8 @@ def pad_readings_kernel(
                     if patch > scratch[pad, i, j]:
                         scratch[pad, i, j] = patch
     for pad in range(len(sites)):
+        for a in range(6):
+            masked[pad, a] = wrench[pad, a] * mask[pad]
         if touched[pad]:
             for i in range(res):
                 for j in range(res):

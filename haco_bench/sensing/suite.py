@@ -75,11 +75,11 @@ class HapticSuite:
         self.torque_hist.push(self._masked_torque())
 
     def _read(self, data: mujoco.MjData) -> None:
-        self.wrench, self.deform = pad_readings(
+        self.wrench, self.sensed_wrench, self.deform = pad_readings(
             self.model, data, self.pads, self.res, self.tactile_mask
         )
-        sensed = self.wrench if self.noise is None else self.noise.apply(self.wrench)
-        self.sensed_wrench = sensed * self.tactile_mask[:, None]
+        if self.noise is not None:
+            self.sensed_wrench = self.noise.apply(self.wrench) * self.tactile_mask[:, None]
         self.torque = hand_joint_torques(data, self.hand_act)
 
     def _masked_torque(self) -> np.ndarray:

@@ -58,11 +58,11 @@ import numba
 import numpy as np
 
 from haco_bench.sim import constants as C
-from haco_bench.sim.contacts import all_normal_forces
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
+_EQUALITY = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)
 _GAP = 0.0005  # cap top disc above the neck top when fully tightened, m
 # Thread and cap weld: near-hard (impedance 0.999+) and fast (2 timesteps). MuJoCo's soft
 # constraints scale with the effective mass, and the follower and cap weigh grams, so
@@ -271,6 +271,7 @@ class UnscrewCap(Task):
         )  # fmt: skip
 
     def bind(self, model: mujoco.MjModel) -> None:
+        self._elliptic = model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
         self.bottle = model.body("bottle").id
         self.cap = model.body("cap").id
         self.wall = model.geom("bottle_wall").id
@@ -362,40 +363,36 @@ class UnscrewCap(Task):
 
     def axial_pull_n(self, data: mujoco.MjData) -> float:
         """Upward pull N carried by the thread equality (0 once released)."""
-        if not self.threaded(data):
-            return 0.0
-        # MuJoCo lays out equality rows first, in equality order: the thread (equality 0,
-        # one row) is row 0 whenever it is active.
-        if data.nefc and data.efc_type[0] == mujoco.mjtConstraint.mjCNSTR_EQUALITY:
-            if data.efc_id[0] == self.eq_thread:
-                return float(max(0.0, -data.efc_force[0]))
-        return 0.0
+        return self._contact_loads(data)[3]
 
     def shell_loads(self, model, data) -> tuple[float, float, float]:
         """Total normal force N of robot geoms on (the bottle's side wall, its shoulder,
         the cap). A contact on the wall geom counts as side wall when its normal is
         within 60° of radial (|n · bottle axis| < 0.5), else as shoulder (the wall's top
         face is the real bottle's shoulder); the neck finish is thick and not counted."""
-        n = data.ncon
-        if n == 0:
-            return 0.0, 0.0, 0.0
-        con = data.contact
-        out = np.zeros(3)
-        _shell_loads(
-            n, con.geom, con.frame, all_normal_forces(model, data), self.load_group,
-            self.robot_geom, self.wall, data.xmat[self.bottle], out,
+        return self._contact_loads(data)[:3]
+
+    def _contact_loads(self, data) -> tuple[float, float, float, float]:
+        """(`shell_loads`, `axial_pull_n`) from one pass over the contacts and constraint
+        rows. MuJoCo lays out equality rows first, in equality order: the thread
+        (equality 0, one row) is row 0 whenever it is active."""
+        assert self._elliptic, "the contact scan reads elliptic-cone constraint rows"
+        con, out = data.contact, np.zeros(4)
+        _contact_loads(
+            data.ncon, con.geom, con.frame, con.efc_address, data.efc_force, data.efc_type,
+            data.efc_id, data.nefc, bool(data.eq_active[self.eq_thread]), self.eq_thread,
+            self.load_group, self.robot_geom, self.wall, data.xmat[self.bottle], out,
         )  # fmt: skip
-        return float(out[0]), float(out[1]), float(out[2])
+        return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
     def evaluate(self, model, data) -> TaskStatus:
         lim, b = self.spec.limits, self.spec.bottle
-        wall_n, shoulder_n, cap_n = self.shell_loads(model, data)
+        wall_n, shoulder_n, cap_n, pull = self._contact_loads(data)
         displaced = displaced_volume_m3(
             wall_n, shoulder_n, self.radius_m, b.wall_stiffness_n_per_m,
             b.shoulder_stiffness_n_per_m,
         )  # fmt: skip
         is_open = not self.threaded(data)
-        pull = self.axial_pull_n(data)
         tilt = tilt_deg(data.xmat[self.bottle])
         neck_z = data.site_xpos[self.neck_site, 2]
         lift = float(data.xpos[self.cap, 2] - neck_z - _GAP)
@@ -450,9 +447,13 @@ class UnscrewCap(Task):
 
 
 @numba.njit(cache=True, nogil=True)
-def _shell_loads(n, geom, frame, fn, load_group, robot_geom, wall, bottle_xmat, out):
-    """Add each robot contact's normal force on a load group to ``out``: [side wall,
-    shoulder, cap] (`UnscrewCap.shell_loads`), in contact order."""
+def _contact_loads(
+    n, geom, frame, efc_address, efc_force, efc_type, efc_id, nefc, threaded, eq_thread,
+    load_group, robot_geom, wall, bottle_xmat, out,
+):  # fmt: skip
+    """``out`` (4,): each robot contact's normal force on a load group added to [side
+    wall, shoulder, cap] in contact order (`UnscrewCap.shell_loads`), then the thread's
+    pull, max(0, −f) of constraint row 0 while it is the thread's equality row."""
     for c in range(n):
         g1, g2 = geom[c, 0], geom[c, 1]
         if not (
@@ -465,4 +466,7 @@ def _shell_loads(n, geom, frame, fn, load_group, robot_geom, wall, bottle_xmat, 
             along = frame[c, 0] * bottle_xmat[2] + frame[c, 1] * bottle_xmat[5]
             along += frame[c, 2] * bottle_xmat[8]
             part = 0 if (g1 == wall or g2 == wall) and abs(along) < 0.5 else 1
-        out[part] += fn[c]
+        adr = efc_address[c]
+        out[part] += efc_force[adr] if adr >= 0 else 0.0
+    if threaded and nefc and efc_type[0] == _EQUALITY and efc_id[0] == eq_thread:
+        out[3] = max(0.0, -efc_force[0])
