@@ -4,6 +4,8 @@ those expressions, kept here as the definition the kernels are held to."""
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 import numpy as np
 import pytest
@@ -15,7 +17,12 @@ from haco_bench.expert import scripted_plan
 from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench, pad_readings
 from haco_bench.sensing.pad_kernel import force_terms
 from haco_bench.sim.contacts import contact_forces, normal_forces
-from haco_bench.tasks.base import contacts_between, geom_sets_touch, robot_normal_forces
+from haco_bench.tasks.base import (
+    compiled_model,
+    geom_sets_touch,
+    robot_normal_forces,
+    task_class,
+)
 from haco_bench.tasks.draw_balloon import DrawBalloonSpec, DrawingScore, template_strokes
 from haco_bench.tasks.spec import load_spec
 
@@ -33,6 +40,12 @@ def _live_states(task: str, steps: int = 60, seed: int = 0):
         if terminated:
             break
     env.close()
+
+
+def contacts_between(geoms: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """(ncon,) bool: which contacts (rows of their (ncon, 2) geom pairs) are between a geom
+    of ``first`` and one of ``second`` ((ngeom,) bool masks), either way round."""
+    return (first[geoms] & second[geoms[:, ::-1]]).any(axis=1)
 
 
 def _robot_normal_forces_ref(model, data, group_of_geom, n_groups, robot_geom):
@@ -195,3 +208,13 @@ def test_state_vector_is_the_concatenated_joint_and_ee_readings() -> None:
         ee = np.concatenate([d.site_xpos[s], d.site_xmat[s][:, [0, 3, 6, 1, 4, 7]]], axis=1)
         want = np.concatenate([d.qpos[env._q_state], d.qvel[env._v_state], ee.ravel()])
         assert np.array_equal(env._observation()["state"], want.astype(np.float32))
+
+
+@pytest.mark.parametrize("task", ["unscrew_cap", "squeeze_toothpaste"])
+def test_scans_reading_constraint_rows_refuse_a_pyramidal_cone(task: str) -> None:
+    cls = task_class(task)
+    t = cls()
+    model = copy.deepcopy(compiled_model(cls, t.spec))
+    model.opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    with pytest.raises(ValueError, match="elliptic"):
+        t.bind(model)

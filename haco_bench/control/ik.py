@@ -83,7 +83,7 @@ class ArmIK:
         self._qadr = m.jnt_qposadr[joints]
         assert m.nq == m.nv == len(C.ARM_JOINT_NAMES), "the IK model holds the arms only"
         assert np.array_equal(self._qadr, m.jnt_dofadr[joints])  # hinges: qpos, dofs line up
-        self._sites = [m.site(s).id for s in C.EE_SITES]
+        self._sites = np.array([m.site(s).id for s in C.EE_SITES])
         self.posture = np.zeros(m.nv)
         self._no_rows = (np.empty((0, m.nv)), np.empty(0))
         self._site_jac = np.empty((12, m.nv))  # left site (linear, angular), then right
@@ -91,7 +91,6 @@ class ArmIK:
         self._quat = np.empty((3, 4))
         self._cost = np.array(([POSITION_COST] * 3 + [ORIENTATION_COST] * 3) * 2)
         self._weighed = (np.empty((12, m.nv)), np.empty(12))  # w J, w e (`_residual`)
-        self._site_ids = np.array(self._sites)
         self._diag = POSTURE_COST**2 + DAMPING
         # γ_q q_min, γ_q q_max: the joint-limit bounds are these less γ_q q
         self._gain_lower, self._gain_upper = JOINT_LIMIT_GAIN * m.jnt_range[joints].T
@@ -138,7 +137,7 @@ class ArmIK:
             mujoco.mju_subQuat(quat[2, :3], quat[0], quat[1])  # site frame
             mujoco.mju_mulMatVec3(err[6 * k + 3 : 6 * k + 6], d.site_xmat[site], quat[2, :3])
         (left, _), (right, _) = targets
-        weigh_task(jac, err, self._cost, left, right, d.site_xpos, self._site_ids, *self._weighed)
+        weigh_task(jac, err, self._cost, left, right, d.site_xpos, self._sites, *self._weighed)
         return self._weighed
 
     def _displacement(self, targets, step: float) -> np.ndarray:

@@ -158,8 +158,7 @@ class HACoEnv(gym.Env):
         order = [f"{s}_{a}" for s in C.SIDES for a in (*C.ARM_JOINTS, *C.HAND_JOINTS)]
         self._q_state, self._v_state = j(order), d(order)
         self._q_arm, self._q_hand = j(C.ARM_JOINT_NAMES), j(C.HAND_JOINT_NAMES)
-        self._ee_sites = [self.model.site(s).id for s in C.EE_SITES]
-        self._ee_site_ids = np.array(self._ee_sites)
+        self._ee_sites = np.array([self.model.site(s).id for s in C.EE_SITES])
         self._state_dim = len(self._q_state) + len(self._v_state) + 9 * len(self._ee_sites)
         self._renderer: mujoco.Renderer | None = None
         self._mosaic_renderer: mujoco.Renderer | None = None
@@ -288,7 +287,7 @@ class HACoEnv(gym.Env):
         # per EE: position, then rot6d (the rotation matrix's columns 0 and 1)
         gather_state(
             d.qpos, d.qvel, d.site_xpos, d.site_xmat, self._q_state, self._v_state,
-            self._ee_site_ids, _ROT6D_ENTRIES, state,
+            self._ee_sites, _ROT6D_ENTRIES, state,
         )  # fmt: skip
         obs = {f"images/{c}": img for c, img in self._render_views().items()}
         obs |= {

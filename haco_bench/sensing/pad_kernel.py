@@ -2,7 +2,7 @@
 
 `haptics.fingertip_wrench` and `haptics.deformation_maps` are the readable definitions;
 this kernel computes the same numbers with the same floating-point operations in the same
-order (``tests/test_sensing.py`` holds it to them bit for bit on live task states), at a
+order (``tests/test_compiled_scans.py`` holds it to them bit for bit on live task states), at a
 tenth of their cost: at a few dozen contacts a control step, the numpy versions spend
 their time in per-call overhead, ≈ 200 µs a step against ≈ 17 µs here. It reads the
 contact forces from the constraint rows, so it serves the elliptic friction cone only
@@ -22,8 +22,8 @@ def pad_readings_kernel(
 ):  # fmt: skip
     """Fill ``wrench`` (P, 6) (zeros on entry) with each pad's force N and torque N·m in
     its pad frame, ``masked`` (P, 6) with the wrench times ``mask``, and ``deform`` (P, R,
-    R) float32 (zeros on entry) with its indentation map in mm times ``mask``. The first ``n`` contacts are read (MjData's contact and
-    constraint arrays, flattened frames)."""
+    R) float32 (zeros on entry) with its indentation map in mm times ``mask``. The first
+    ``n`` contacts are read (MjData's contact and constraint arrays, flattened frames)."""
     res = grid_u.shape[1]
     scratch = np.zeros(deform.shape)  # float64: the largest patch per cell, m
     touched = np.zeros(len(sites), np.bool_)

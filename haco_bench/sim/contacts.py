@@ -47,6 +47,15 @@ def normal_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -
     return out
 
 
+def require_elliptic(model: mujoco.MjModel, reader: str) -> None:
+    """Raise unless ``model`` has the elliptic friction cone, whose constraint rows hold a
+    contact's force in its contact frame: what ``reader`` (a compiled scan) reads."""
+    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+        raise ValueError(
+            f"{reader} reads elliptic-cone contact rows; this model's cone is pyramidal"
+        )
+
+
 def all_normal_forces(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     """(ncon,) normal force N of every active contact, in contact order (`normal_forces`
     of all of them)."""
@@ -69,18 +78,13 @@ def _gather_normals(n, efc_address, efc_force, out):
 def grouped_forces(n, geom, force, group_of_geom, other_geom, out):
     """Add to ``out`` (groups,) the ``force`` (ncon,) of each contact between a geom of a
     group (``group_of_geom`` (ngeom,), -1 for none) and one of ``other_geom`` ((ngeom,)
-    bool), in contact order; returns how many contacts counted."""
-    hits = 0
+    bool), in contact order."""
     for c in range(n):
         g1, g2 = geom[c, 0], geom[c, 1]
         if group_of_geom[g1] >= 0 and other_geom[g2]:
             out[group_of_geom[g1]] += force[c]
         elif group_of_geom[g2] >= 0 and other_geom[g1]:
             out[group_of_geom[g2]] += force[c]
-        else:
-            continue
-        hits += 1
-    return hits
 
 
 @numba.njit(cache=True, nogil=True)

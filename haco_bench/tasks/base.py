@@ -107,13 +107,6 @@ def robot_normal_forces(
     return out
 
 
-def contacts_between(geoms: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
-    """(ncon,) bool: which contacts (rows of their (ncon, 2) geom pairs ``geoms``) are
-    between a geom of ``first`` and one of ``second`` ((ngeom,) bool masks), either way
-    round."""
-    return (first[geoms] & second[geoms[:, ::-1]]).any(axis=1)
-
-
 def geom_sets_touch(data: mujoco.MjData, first: np.ndarray, second: np.ndarray) -> bool:
     """Some active contact is between a geom of ``first`` and one of ``second`` ((ngeom,)
     bool masks)."""

@@ -72,13 +72,7 @@ from haco_bench.sim import constants as C
 from haco_bench.sim.contacts import all_normal_forces
 from haco_bench.sim.poses import BARREL_AXIS, BARREL_TOUCH, BRACE_ROT, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import (
-    Task,
-    TaskStatus,
-    robot_geoms,
-    set_free_pose,
-    uniform,
-)
+from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, set_free_pose, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _RING_SEGMENTS = 12

@@ -71,6 +71,7 @@ import numba
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.contacts import require_elliptic
 from haco_bench.sim.poses import (
     BARREL_AXIS,
     BARREL_TOUCH,
@@ -432,6 +433,7 @@ class SqueezeToothpaste(Task):
         self.physics.build(spec, tube_pos=tuple(self._tube_rest()))
 
     def bind(self, model: mujoco.MjModel) -> None:
+        require_elliptic(model, "SqueezeToothpaste's brush lift")
         ph = self.physics
         ph.bind(model)
         self.tube, self.brush = ph.tube, ph.brush

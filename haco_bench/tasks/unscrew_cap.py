@@ -58,6 +58,7 @@ import numba
 import numpy as np
 
 from haco_bench.sim import constants as C
+from haco_bench.sim.contacts import require_elliptic
 from haco_bench.sim.robot import TABLE_Z
 from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
@@ -271,7 +272,7 @@ class UnscrewCap(Task):
         )  # fmt: skip
 
     def bind(self, model: mujoco.MjModel) -> None:
-        self._elliptic = model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
+        require_elliptic(model, "UnscrewCap's contact loads")
         self.bottle = model.body("bottle").id
         self.cap = model.body("cap").id
         self.wall = model.geom("bottle_wall").id
@@ -376,7 +377,6 @@ class UnscrewCap(Task):
         """(`shell_loads`, `axial_pull_n`) from one pass over the contacts and constraint
         rows. MuJoCo lays out equality rows first, in equality order: the thread
         (equality 0, one row) is row 0 whenever it is active."""
-        assert self._elliptic, "the contact scan reads elliptic-cone constraint rows"
         con, out = data.contact, np.zeros(4)
         _contact_loads(
             data.ncon, con.geom, con.frame, con.efc_address, data.efc_force, data.efc_type,
