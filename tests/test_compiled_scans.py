@@ -1,4 +1,4 @@
-"""The compiled per-step kernels (sensing, task checks, the env's action and state) give
+"""The compiled per-step kernels (sensing, task checks, the IK, the env's action and state) give
 the numbers of the numpy expressions they replaced, bit for bit, on live task states. The references below are
 those expressions, kept here as the definition the kernels are held to."""
 
@@ -11,11 +11,18 @@ import numpy as np
 import pytest
 
 from haco_bench.control.actions import action_bounds, clip_action, validate_action
+from haco_bench.control.ik import (
+    COLLISION_DETECTION_DISTANCE,
+    COLLISION_GAIN,
+    COLLISION_MIN_DISTANCE,
+    ArmIK,
+)
 from haco_bench.envs.assembly import check_and_clip
 from haco_bench.envs.base import HACoEnv
 from haco_bench.expert import scripted_plan
 from haco_bench.sensing.haptics import deformation_maps, fingertip_wrench, pad_readings
 from haco_bench.sensing.pad_kernel import force_terms
+from haco_bench.sim import constants as C
 from haco_bench.sim.contacts import contact_forces, normal_forces
 from haco_bench.tasks.base import (
     compiled_model,
@@ -208,6 +215,112 @@ def test_state_vector_is_the_concatenated_joint_and_ee_readings() -> None:
         ee = np.concatenate([d.site_xpos[s], d.site_xmat[s][:, [0, 3, 6, 1, 4, 7]]], axis=1)
         want = np.concatenate([d.qpos[env._q_state], d.qvel[env._v_state], ee.ravel()])
         assert np.array_equal(env._observation()["state"], want.astype(np.float32))
+
+
+def _card_geometry_ref(task, data) -> dict[str, float]:
+    """InsertCard's geometry of B on A in numpy, as it was written before it ran on floats."""
+    a0, a1 = task.a.ends(data)
+    b0, b1 = task.b.ends(data)
+    axis = (a1 - a0)[:2]
+    length = float(np.linalg.norm(axis))
+    axis /= length
+    s0, s1 = (float(np.dot((p - a0)[:2], axis)) for p in (b0, b1))
+    overlap = max(0.0, min(max(s0, s1), length) - max(min(s0, s1), 0.0))
+    bdir = (b1 - b0)[:2]
+    cross = axis[0] * bdir[1] - axis[1] * bdir[0]
+    m = (0.5 * (b0 + b1))[:2] - a0[:2]
+    return {
+        "inserted": overlap / task.spec.card.length_m,
+        "yaw_deg": float(np.degrees(np.arctan2(abs(cross), float(np.dot(axis, bdir))))),
+        "offset_m": float(abs(axis[0] * m[1] - axis[1] * m[0])),
+    }
+
+
+def test_card_geometry_and_page_loads_equal_their_numpy_definitions() -> None:
+    for env in _live_states("insert_card", 80):
+        task, d = env.task, env.data
+        assert task.geometry(d) == _card_geometry_ref(task, d)
+        for card in (task.a, task.b):
+            plastic = np.abs(d.plastic[env.model.jnt_plasticadr[card.hinges]])
+            assert card.crease_deg(env.model, d) == float(np.degrees(plastic.max()))
+    loaded = 0
+    for env in _live_states("open_book", 80):
+        ph, m, d = env.task.physics, env.model, env.data
+        got = ph.hinge_normal_loads(m, d)  # (runs mj_rnePostConstraint)
+        f = d.cfrc_int[ph.plates, 3:]
+        normal = d.xmat[ph.plates].reshape(-1, 3, 3)[:, :, 2]
+        assert np.array_equal(got, np.abs(np.einsum("ij,ij->i", f, normal)))
+        loaded += int(got.max() > 0)
+    assert loaded > 0
+
+
+def _ik_terms_ref(ik: ArmIK, targets, step: float):
+    """The IK's weighted residual, collision rows and forward kinematics through the
+    Python bindings, one MuJoCo call at a time (what the kernels call from compiled code)."""
+    m, d = ik.model, ik.data
+    jac, err, quat = np.empty((12, m.nv)), np.empty(12), np.empty((3, 4))
+    for k, (site, (pos, rot)) in enumerate(zip(ik._sites, targets, strict=True)):
+        mujoco.mj_jacSite(m, d, jac[6 * k : 6 * k + 3], jac[6 * k + 3 : 6 * k + 6], site)
+        mujoco.mju_mat2Quat(quat[0], rot.ravel())
+        mujoco.mju_mat2Quat(quat[1], d.site_xmat[site])
+        mujoco.mju_subQuat(quat[2, :3], quat[0], quat[1])
+        mujoco.mju_mulMatVec3(err[6 * k + 3 : 6 * k + 6], d.site_xmat[site], quat[2, :3])
+        err[6 * k : 6 * k + 3] = pos - d.site_xpos[site]
+    w = ik._cost
+    weighed = (w[:, None] * jac, w * err)
+    mujoco.mj_collision(m, d)
+    n, con = d.ncon, d.contact
+    nearest: dict[tuple[int, int], int] = {}  # a pair's contact of least distance
+    for i in range(n):
+        pair = tuple(con.geom[i].tolist())
+        if con.dist[i] < COLLISION_DETECTION_DISTANCE and (
+            pair not in nearest or con.dist[i] < con.dist[nearest[pair]]
+        ):
+            nearest[pair] = i
+    G, h = [], []
+    for (g1, g2), i in nearest.items():
+        normal, dist = con.frame[i, :3], con.dist[i]
+        jacs = []
+        for g, sign in ((g1, -1.0), (g2, 1.0)):
+            j = np.empty((3, m.nv))
+            mujoco.mj_jac(m, d, j, None, con.pos[i] + sign * 0.5 * dist * normal, m.geom_bodyid[g])
+            jacs.append(j)
+        G.append(normal @ (jacs[0] - jacs[1]))
+        gap = dist - COLLISION_MIN_DISTANCE
+        h.append(COLLISION_GAIN * gap / step if gap > 0 else 0.0)
+    moved = mujoco.MjData(m)
+    moved.qpos[:] = d.qpos + 0.01
+    mujoco.mj_kinematics(m, moved)
+    mujoco.mj_comPos(m, moved)
+    return weighed, (np.array(G).reshape(-1, m.nv), np.array(h)), moved
+
+
+def test_ik_kernels_equal_their_one_call_at_a_time_definitions() -> None:
+    ik = ArmIK(dt=0.04)
+    rng = np.random.default_rng(3)
+    with_rows = 0
+    for _ in range(100):
+        ik.reset(np.array(C.ARM_HOME * 2) + rng.uniform(-1.0, 1.0, 12))
+        targets = [(p + rng.normal(0, 0.01, 3), r @ _rot(rng)) for p, r in ik.ee_poses()]
+        (wj, we), (G, h), moved = _ik_terms_ref(ik, targets, 0.04)
+        got_wj, got_we = ik._residual(targets)
+        assert np.array_equal(got_wj, wj) and np.array_equal(got_we, we)
+        got_G, got_h = ik._collision_rows(0.04)
+        assert np.array_equal(got_G, G) and np.array_equal(got_h, h)
+        with_rows += h.size > 0
+        ik.data.qpos[:] += 0.01
+        ik._update()
+        for field in ("xpos", "xmat", "site_xpos", "site_xmat", "cdof", "subtree_com"):
+            assert np.array_equal(getattr(ik.data, field), getattr(moved, field)), field
+    assert with_rows >= 10  # the collision rows were exercised
+
+
+def _rot(rng: np.random.Generator) -> np.ndarray:
+    """A small random rotation (3, 3)."""
+    q = np.r_[1.0, rng.normal(0, 0.02, 3)]
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, q / np.linalg.norm(q))
+    return mat.reshape(3, 3)
 
 
 @pytest.mark.parametrize("task", ["unscrew_cap", "squeeze_toothpaste"])

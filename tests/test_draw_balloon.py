@@ -17,6 +17,7 @@ from haco_bench.tasks.draw_balloon import (
     DrawingScore,
     over_deform_depth_m,
     plane_to_sphere,
+    point_to_plane,
     pop_force_n,
     skin_stiffness_n_per_m,
     skin_tension_n_per_m,
@@ -45,6 +46,16 @@ def test_plane_to_sphere_keeps_arc_length_from_the_pole():
     np.testing.assert_allclose(arc, np.linalg.norm(uv, axis=1), atol=1e-12)
     # direction: u along +x, v along +y
     assert p[1, 0] > 0 and abs(p[1, 1]) < 1e-12 and p[2, 1] < 0
+
+
+def test_point_to_plane_is_sphere_to_plane_bit_for_bit():
+    rng = np.random.default_rng(0)
+    pts = rng.standard_normal((20000, 3))
+    pts *= 0.06 / np.linalg.norm(pts, axis=1, keepdims=True)
+    pts[:10, :2], pts[10:20, 2] = 0.0, 0.0  # the poles and the equator
+    ref = sphere_to_plane(pts, 0.06)
+    got = np.array([point_to_plane(p, 0.06) for p in pts])
+    assert got.tobytes() == ref.tobytes()
 
 
 def test_sphere_to_plane_inverts_plane_to_sphere():

@@ -31,7 +31,7 @@ import daqp
 import mujoco
 import numpy as np
 
-from haco_bench.control.ik_kernel import pair_points, qp_terms, weigh_task
+from haco_bench.control.ik_kernel import collision_pairs, kinematics, qp_terms, residual
 from haco_bench.sim import constants as C
 from haco_bench.sim.scene import new_spec
 
@@ -122,22 +122,19 @@ class ArmIK:
         return self.q  # (a new array: `q` gathers)
 
     def _update(self) -> None:
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_comPos(self.model, self.data)
+        kinematics(self.model._address, self.data._address)  # mj_kinematics, mj_comPos
 
     def _residual(self, targets) -> tuple[np.ndarray, np.ndarray]:
         """Weighted site Jacobians w J (12, 12: left linear, angular, then right) and pose
         errors w e (12,), e = [p* − p, log(R* Rᵀ)] of both EE sites, world axes."""
         m, d = self.model, self.data
-        jac, err, quat = self._site_jac, self._err, self._quat
-        for k, (site, (_, rot)) in enumerate(zip(self._sites, targets, strict=True)):
-            mujoco.mj_jacSite(m, d, jac[6 * k : 6 * k + 3], jac[6 * k + 3 : 6 * k + 6], site)
-            mujoco.mju_mat2Quat(quat[0], np.ascontiguousarray(rot).ravel())
-            mujoco.mju_mat2Quat(quat[1], d.site_xmat[site])
-            mujoco.mju_subQuat(quat[2, :3], quat[0], quat[1])  # site frame
-            mujoco.mju_mulMatVec3(err[6 * k + 3 : 6 * k + 6], d.site_xmat[site], quat[2, :3])
-        (left, _), (right, _) = targets
-        weigh_task(jac, err, self._cost, left, right, d.site_xpos, self._sites, *self._weighed)
+        (left, left_rot), (right, right_rot) = targets
+        residual(
+            m._address, d._address, self._sites, d.site_xpos, d.site_xmat, left,
+            np.ascontiguousarray(left_rot, np.float64), right,
+            np.ascontiguousarray(right_rot, np.float64),
+            self._cost, self._site_jac, self._err, self._quat, *self._weighed,
+        )  # fmt: skip
         return self._weighed
 
     def _displacement(self, targets, step: float) -> np.ndarray:
@@ -166,24 +163,14 @@ class ArmIK:
         if n == 0:
             return self._no_rows
         con = d.contact
-        dist = con.dist[:n].tolist()
-        nearest: dict[tuple[int, int], int] = {}  # a pair's contact of least distance
-        for i, (g1, g2) in enumerate(con.geom[:n].tolist()):
-            if dist[i] >= COLLISION_DETECTION_DISTANCE:  # a pair's margins add up
-                continue
-            if (g1, g2) not in nearest or dist[i] < dist[nearest[(g1, g2)]]:
-                nearest[(g1, g2)] = i
-        if not nearest:
-            return self._no_rows
-        k = len(nearest)
-        ends, normal, h = np.empty((k, 2, 3)), np.empty((k, 3)), np.empty(k)
-        pair_points(
-            np.array(list(nearest.values())), con.pos, con.frame, con.dist, ends, normal, h,
-            COLLISION_MIN_DISTANCE, COLLISION_GAIN, step,
+        ends, normal, h = np.empty((n, 2, 3)), np.empty((n, 3)), np.empty(n)
+        jac = np.empty((n, 2, 3, m.nv))
+        k = collision_pairs(
+            m._address, d._address, n, con.geom, con.pos, con.frame, con.dist,
+            m.geom_bodyid, COLLISION_DETECTION_DISTANCE, COLLISION_MIN_DISTANCE,
+            COLLISION_GAIN, step, ends, normal, h, jac,
         )  # fmt: skip
-        jac = np.empty((k, 2, 3, m.nv))
-        for p, (g1, g2) in enumerate(nearest):
-            mujoco.mj_jac(m, d, jac[p, 0], None, ends[p, 0], m.geom_bodyid[g1])
-            mujoco.mj_jac(m, d, jac[p, 1], None, ends[p, 1], m.geom_bodyid[g2])
-        G = np.matmul(normal[:, None, :], jac[:, 0] - jac[:, 1])[:, 0]  # −(approach speed)·dt
-        return G, h
+        if k == 0:
+            return self._no_rows
+        G = np.matmul(normal[:k, None, :], jac[:k, 0] - jac[:k, 1])[:, 0]  # −(approach speed)·dt
+        return G, h[:k]

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from haco_bench.sensing.pad_kernel import pad_readings_kernel
-from haco_bench.sim.contacts import contact_forces
+from haco_bench.sim.contacts import contact_forces, is_elliptic
 
 # Levi-Civita symbol: a × b = ε_ijk a_j b_k, one einsum over many rows
 _EPS = np.zeros((3, 3, 3))
@@ -172,7 +172,7 @@ def pad_readings(
     `deformation_maps` (n_pads, R, R) as float32 times ``mask``, in one compiled pass
     (elliptic cones; the numpy functions otherwise)."""
     n = len(pads.sites)
-    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+    if not is_elliptic(model):
         contacts = pad_contacts(data, pads)
         wrench = fingertip_wrench(model, data, pads, contacts)
         deform = deformation_maps(data, pads, res, contacts).astype(np.float32)

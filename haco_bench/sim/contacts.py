@@ -15,6 +15,12 @@ import numba
 import numpy as np
 
 _AXES = np.arange(6)
+_ELLIPTIC = int(mujoco.mjtCone.mjCONE_ELLIPTIC)  # an int compares ≈3 µs faster than the enum
+
+
+def is_elliptic(model: mujoco.MjModel) -> bool:
+    """``model`` has the elliptic friction cone (its contact rows hold contact-frame forces)."""
+    return model.opt.cone == _ELLIPTIC
 
 
 def contact_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -> np.ndarray:
@@ -24,7 +30,7 @@ def contact_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) 
     out = np.zeros((ids.size, 6))
     if ids.size == 0:
         return out
-    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+    if not is_elliptic(model):
         for row, cid in enumerate(ids):
             mujoco.mj_contactForce(model, data, int(cid), out[row])
         return out
@@ -38,7 +44,7 @@ def contact_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) 
 def normal_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -> np.ndarray:
     """(k,) normal force N of the contacts ``ids`` (`mj_contactForce`'s first entry)."""
     ids = np.asarray(ids, dtype=np.int64)
-    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+    if not is_elliptic(model):
         return contact_forces(model, data, ids)[:, 0]
     adr = data.contact.efc_address[ids]
     out = np.zeros(ids.size)
@@ -50,7 +56,7 @@ def normal_forces(model: mujoco.MjModel, data: mujoco.MjData, ids: np.ndarray) -
 def require_elliptic(model: mujoco.MjModel, reader: str) -> None:
     """Raise unless ``model`` has the elliptic friction cone, whose constraint rows hold a
     contact's force in its contact frame: what ``reader`` (a compiled scan) reads."""
-    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+    if not is_elliptic(model):
         raise ValueError(
             f"{reader} reads elliptic-cone contact rows; this model's cone is pyramidal"
         )
@@ -60,7 +66,7 @@ def all_normal_forces(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
     """(ncon,) normal force N of every active contact, in contact order (`normal_forces`
     of all of them)."""
     n = data.ncon
-    if model.opt.cone != mujoco.mjtCone.mjCONE_ELLIPTIC:
+    if not is_elliptic(model):
         return normal_forces(model, data, np.arange(n))
     out = np.empty(n)
     _gather_normals(n, data.contact.efc_address, data.efc_force, out)

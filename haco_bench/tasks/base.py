@@ -6,6 +6,7 @@ import abc
 import dataclasses
 import functools
 import importlib
+import math
 from typing import ClassVar
 
 import mujoco
@@ -111,6 +112,12 @@ def geom_sets_touch(data: mujoco.MjData, first: np.ndarray, second: np.ndarray) 
     """Some active contact is between a geom of ``first`` and one of ``second`` ((ngeom,)
     bool masks)."""
     return bool(sets_touch(data.ncon, data.contact.geom, first, second))
+
+
+def norm3(v: np.ndarray) -> float:
+    """‖v‖ of a 3-vector on plain floats (np.linalg.norm's numbers, without its overhead)."""
+    x, y, z = v.tolist()
+    return math.sqrt((x * x + y * y) + z * z)
 
 
 def uniform(rng: np.random.Generator, lohi: tuple[float, float]) -> float:

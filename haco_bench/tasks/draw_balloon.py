@@ -72,7 +72,7 @@ from haco_bench.sim import constants as C
 from haco_bench.sim.contacts import all_normal_forces
 from haco_bench.sim.poses import BARREL_AXIS, BARREL_TOUCH, BRACE_ROT, barrel_grip_q
 from haco_bench.sim.robot import TABLE_Z
-from haco_bench.tasks.base import Task, TaskStatus, robot_geoms, set_free_pose, uniform
+from haco_bench.tasks.base import Task, TaskStatus, norm3, robot_geoms, set_free_pose, uniform
 from haco_bench.tasks.spec import ComplianceSpec, TaskSpec
 
 _RING_SEGMENTS = 12
@@ -211,6 +211,14 @@ def sphere_to_plane(points: np.ndarray, radius: float) -> np.ndarray:
     return radius * theta[:, None] * np.column_stack([np.cos(az), np.sin(az)])
 
 
+def point_to_plane(point: np.ndarray, radius: float) -> tuple[float, float]:
+    """`sphere_to_plane` of one point (3,), on plain floats (the same numbers)."""
+    x, y, z = point.tolist()
+    rt = radius * math.acos(min(max(z / radius, -1.0), 1.0))
+    az = math.atan2(y, x)
+    return rt * math.cos(az), rt * math.sin(az)
+
+
 # --------------------------------------------------------------------- the skin's physics
 def skin_tension_n_per_m(b: Balloon, radius: float) -> float:
     """T0 = Δp R / 2: the inflated membrane's tension (Laplace, thin sphere)."""
@@ -266,8 +274,8 @@ class DrawingScore:
         self.on = np.zeros(len(self.shifts))
         self.n = 0
 
-    def add(self, uv: np.ndarray) -> None:
-        """Score one more ink point (2,) m."""
+    def add(self, uv) -> None:
+        """Score one more ink point (u, v) m."""
         _score_point(
             self._x, self._y, float(uv[0]), float(uv[1]), self.r_cover2, self.r_on2,
             self.covered, self.n_covered, self.on,
@@ -480,11 +488,11 @@ class DrawBalloon(Task):
         """Lay ink at a balloon-frame point (projected onto the skin), scored at once; a
         point within 0.5 mm of the last one adds nothing (the tip resting in place)."""
         radius = float(model.geom_size[self.skin, 0])
-        local = radius * np.asarray(local, float) / max(_norm3(local), 1e-9)
-        if self.ink and _norm3(local - self.ink[-1]) < 0.0005:
+        local = radius * np.asarray(local, float) / max(norm3(local), 1e-9)
+        if self.ink and norm3(local - self.ink[-1]) < 0.0005:
             return
         self.ink.append(local)
-        self._score.add(sphere_to_plane(local, radius)[0])
+        self._score.add(point_to_plane(local, radius))
         t = self.spec.template
         self._best = self._score.best(t.coverage, t.precision)
 
@@ -573,12 +581,6 @@ class DrawBalloon(Task):
             "pen_tip": data.site_xpos[self.tip_site].copy(),
             "coverage": np.array(self._best[0]),
         }
-
-
-def _norm3(v: np.ndarray) -> float:
-    """‖v‖ of a 3-vector on plain floats (np.linalg.norm's numbers, without its overhead)."""
-    x, y, z = v.tolist()
-    return math.sqrt((x * x + y * y) + z * z)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import mujoco
 import numpy as np
@@ -201,6 +202,7 @@ class CardPhysics:
         n = self.card.strips
         self.hinges = np.array([model.joint(f"{self.name}_hinge{i}").id for i in range(1, n)])
         self.hinge_q = model.jnt_qposadr[self.hinges]
+        self.plastic_adr = model.jnt_plasticadr[self.hinges]
         self.strips = np.array([model.body(f"{self.name}_strip{i}").id for i in range(n)])
         self.geoms = np.array([model.geom(f"{self.name}_geom{i}").id for i in range(n)])
 
@@ -210,14 +212,13 @@ class CardPhysics:
 
     def crease_deg(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
         """The card's crease: the largest permanent (plastic) bend of any hinge, degrees."""
-        adr = model.jnt_plasticadr[self.hinges]
-        return float(np.degrees(np.abs(data.plastic[adr]).max()))
+        return math.degrees(float(np.abs(data.plastic[self.plastic_adr]).max()))
 
     def flatness_m(self, model: mujoco.MjModel, data: mujoco.MjData) -> float:
         """Out-of-flatness of the card's permanent shape, m: the card rebuilt from its
         plastic hinge offsets alone (the shape it keeps when let go) and measured as ISO
         1101 flatness (`profile_flatness`)."""
-        plastic = data.plastic[model.jnt_plasticadr[self.hinges]]
+        plastic = data.plastic[self.plastic_adr]
         key = plastic.tobytes()  # the plastic offsets change only while the card yields
         if self._flatness is None or self._flatness[0] != key:
             self._flatness = (key, profile_flatness(plastic, self.card.length_m / self.card.strips))
@@ -325,30 +326,35 @@ class InsertCard(Task):
     def _mid(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         return 0.5 * (p0 + p1)
 
-    def geometry(self, data) -> dict[str, float]:
+    def geometry(self, data, a_ends=None) -> dict[str, float]:
         """B relative to A: overlap (share of B's length over A, along A's long axis),
-        yaw between their long axes (degrees), centre-line offset (m)."""
-        a0, a1 = self.a.ends(data)
+        yaw between their long axes (degrees), centre-line offset (m); ``a_ends``: A's
+        `CardPhysics.ends`, if the caller has them."""
+        a0, a1 = self.a.ends(data) if a_ends is None else a_ends
         b0, b1 = self.b.ends(data)
-        axis = (a1 - a0)[:2]
-        length = float(np.linalg.norm(axis))
-        axis /= length
-        s0, s1 = (float(np.dot((p - a0)[:2], axis)) for p in (b0, b1))
+        # on plain floats: np.linalg.norm's, np.dot's and np.arctan2's numbers for 2-vectors
+        (a0x, a0y, _), (a1x, a1y, _) = a0.tolist(), a1.tolist()
+        (b0x, b0y, _), (b1x, b1y, _) = b0.tolist(), b1.tolist()
+        ux, uy = a1x - a0x, a1y - a0y
+        length = math.sqrt(ux * ux + uy * uy)
+        ux, uy = ux / length, uy / length  # A's long axis
+        s0, s1 = ((px - a0x) * ux + (py - a0y) * uy for px, py in ((b0x, b0y), (b1x, b1y)))
         lo, hi = min(s0, s1), max(s0, s1)
         overlap = max(0.0, min(hi, length) - max(lo, 0.0)) / self.spec.card.length_m
-        bdir = (b1 - b0)[:2]
-        cross = axis[0] * bdir[1] - axis[1] * bdir[0]
-        yaw = float(np.degrees(np.arctan2(abs(cross), float(np.dot(axis, bdir)))))
-        m = self._mid(b0, b1)[:2] - a0[:2]
-        offset = float(abs(axis[0] * m[1] - axis[1] * m[0]))
+        bx, by = b1x - b0x, b1y - b0y
+        cross = ux * by - uy * bx
+        yaw = math.degrees(math.atan2(abs(cross), ux * bx + uy * by))
+        mx, my = 0.5 * (b0x + b1x) - a0x, 0.5 * (b0y + b1y) - a0y
+        offset = abs(ux * my - uy * mx)
         return {"inserted": overlap, "yaw_deg": yaw, "offset_m": offset}
 
     def evaluate(self, model, data) -> TaskStatus:
         lim = self.spec.limits
         flat = max(self.a.flatness_m(model, data), self.b.flatness_m(model, data))
         crease = max(self.a.crease_deg(model, data), self.b.crease_deg(model, data))
-        geo = self.geometry(data)
-        moved = float(np.linalg.norm((self._mid(*self.a.ends(data)) - self._a_start)[:2]))
+        a_ends = self.a.ends(data)
+        geo = self.geometry(data, a_ends)
+        moved = float(np.linalg.norm((self._mid(*a_ends) - self._a_start)[:2]))
         low = min(data.xpos[self.a.strips, 2].min(), data.xpos[self.b.strips, 2].min())
         left_b = geom_sets_touch(data, self.left_geom, self.b_geom)
         pads_b = geom_sets_touch(data, self.left_pads, self.b_geom)

@@ -68,6 +68,7 @@ from __future__ import annotations
 import dataclasses
 
 import mujoco
+import numba
 import numpy as np
 
 from haco_bench.sim import constants as C
@@ -77,6 +78,7 @@ from haco_bench.tasks.base import (
     Task,
     TaskStatus,
     geom_sets_touch,
+    norm3,
     robot_geoms,
     robot_normal_forces,
     uniform,
@@ -195,6 +197,16 @@ def flap_yield(book: Book) -> float:
     """Flap bend at which the paper takes a permanent set, rad: a bend θ over the flap's
     length L_f has curvature θ / L_f, which reaches 1 / ``set_radius_m`` at L_f / R_set."""
     return book.flap_length_m / book.set_radius_m
+
+
+@numba.njit(cache=True, nogil=True)
+def _normal_loads(cfrc_int, xmat, plates, out):
+    """out (n,) = |f · z| per plate: the hinge force (``cfrc_int``'s force part, world) on
+    the plate's local z (its ``xmat``'s column 2), summed in numpy's einsum order."""
+    for i in range(len(plates)):
+        p = plates[i]
+        f, r = cfrc_int[p], xmat[p]
+        out[i] = abs((f[3] * r[2] + f[4] * r[5]) + f[5] * r[8])
 
 
 class BookPhysics:
@@ -327,9 +339,9 @@ class BookPhysics:
         """(blocks + 1,) the part of each spine hinge's force across its plate's face (the
         plate's local z: out of the page's plane, what tears a page from its binding), N."""
         mujoco.mj_rnePostConstraint(model, data)
-        f = data.cfrc_int[self.plates, 3:]  # (n, 3) world frame
-        normal = data.xmat[self.plates].reshape(-1, 3, 3)[:, :, 2]  # (n, 3)
-        return np.abs(np.einsum("ij,ij->i", f, normal))
+        out = np.empty(len(self.plates))
+        _normal_loads(data.cfrc_int, data.xmat, self.plates, out)
+        return out
 
     def turned_top(
         self, model: mujoco.MjModel, data: mujoco.MjData, y: float | None = None
@@ -411,7 +423,7 @@ class OpenBook(Task):
         ang = ph.angles_deg(data)
         tear = ph.hinge_normal_loads(model, data)
         fold = ph.fold_set_deg(data)
-        moved = float(np.linalg.norm(data.xpos[self.book] - self._start))
+        moved = norm3(data.xpos[self.book] - self._start)
         k = turned_section(ang, lim.turned_deg, lim.flat_deg)
         lo, hi = lim.section_blocks
         in_band = k > 0 and lo <= k - 1 <= hi  # k - 1: the section's blocks (not the cover)

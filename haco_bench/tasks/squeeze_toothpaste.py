@@ -302,6 +302,8 @@ class ToothpastePhysics:
         self.paste_geom = np.array([model.geom(f"paste{i}_geom").id for i in range(n)])
         self.paste_q = np.array([model.joint(f"paste{i}_free").qposadr[0] for i in range(n)])
         self.paste_v = np.array([model.joint(f"paste{i}_free").dofadr[0] for i in range(n)])
+        self._paste_xyz = self.paste_q[:, None] + np.arange(3)  # qpos entries of each position
+        self._paste_vxyz = self.paste_v[:, None] + np.arange(3)  # qvel entries of its velocity
         self.reset_state()
 
     def reset_state(self) -> None:
@@ -367,22 +369,23 @@ class ToothpastePhysics:
     def paste_pos(self, data: mujoco.MjData) -> np.ndarray:
         """(released, 3) world positions of the released paste, from qpos (current even
         right after `emit`, before the next forward pass)."""
-        q = self.paste_q[: self.released]
-        return data.qpos[q[:, None] + np.arange(3)]
+        return data.qpos[self._paste_xyz[: self.released]]
 
     def paste_speed(self, data: mujoco.MjData) -> np.ndarray:
         """(released,) linear speeds of the released paste, m/s (free-joint qvel)."""
-        v = self.paste_v[: self.released]
-        return np.linalg.norm(data.qvel[v[:, None] + np.arange(3)], axis=1)
+        return np.linalg.norm(data.qvel[self._paste_vxyz[: self.released]], axis=1)
 
-    def on_bristles(self, model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    def on_bristles(
+        self, model: mujoco.MjModel, data: mujoco.MjData, pos: np.ndarray | None = None
+    ) -> np.ndarray:
         """(released,) bool: each released particle rests on the bristle block (its centre
-        inside the block's footprint, from one radius below its top face to three above)."""
+        inside the block's footprint, from one radius below its top face to three above);
+        ``pos``: `paste_pos`, if the caller has it."""
         if self.released == 0:
             return np.zeros(0, bool)
         g = self.bristles
         rot = data.geom_xmat[g].reshape(3, 3)
-        rel = (self.paste_pos(data) - data.geom_xpos[g]) @ rot
+        rel = ((self.paste_pos(data) if pos is None else pos) - data.geom_xpos[g]) @ rot
         h = model.geom_size[g]
         r = self.spec.paste.particle_radius_m
         inside = (np.abs(rel[:, 0]) <= h[0]) & (np.abs(rel[:, 1]) <= h[1])
@@ -527,10 +530,11 @@ class SqueezeToothpaste(Task):
         n = ph.released
         if n == 0:
             return 0, 0, 0
-        on = ph.on_bristles(model, data)
+        pos = ph.paste_pos(data)
+        on = ph.on_bristles(model, data, pos)
         moving = ph.paste_speed(data) > 0.02
         top = data.geom_xpos[self.bristles, 2] + model.geom_size[self.bristles, 2]
-        fallen = ~on & (ph.paste_pos(data)[:, 2] < top - 0.01)
+        fallen = ~on & (pos[:, 2] < top - 0.01)
         return int((on & ~moving).sum()), int((fallen & ~moving).sum()), int(moving.sum())
 
     def brush_lift_n(self, model, data) -> float:
