@@ -134,6 +134,7 @@ FACTORY_KWARGS = ("observation_space", "action_space", "device")
 # the trainer, reached by name (haco_bench never imports haco_policy; --help never loads torch)
 TRAIN_ARGS = "haco_policy.train:TrainArgs"
 TRAIN_RUN = "haco_policy.train:run_training"
+KEPT_DIR = "haco_policy.train:kept_dir"  # (run dir, step) -> a kept step's checkpoint dir
 
 
 def entry_point(target: str) -> Any:

@@ -10,7 +10,9 @@ dataset). Per cell, in ``WORKDIR/cells/POLICY__DATA/``:
 
 1. collect: the dataset ``WORKDIR/data/DATA`` (shared by every cell that names it);
 2. train: ``train/`` (resumed after a kill, as ``haco-bench train --resume``);
-3. select: each candidate on the validation seeds (``select/K.json``); the best success
+3. select: each candidate on the validation seeds (``select/K.json``): every inference
+   entry on the last checkpoint, or with ``[select] steps`` on the checkpoint of each of
+   those training steps (kept by the training as ``train/steps/STEP``); the best success
    count wins, the first on a tie;
 4. evaluate: the chosen candidate once on the task's eval seeds (``eval.json``), copied to
    ``WORKDIR/results/`` and rendered into ``WORKDIR/leaderboard.md``.
@@ -42,7 +44,7 @@ from haco_bench.data.layout import atomic_write_json, content_hash
 from haco_bench.errors import HacoError, one_line
 from haco_bench.eval import leaderboard
 from haco_bench.eval.runner import evaluate
-from haco_bench.policies import TRAIN_ARGS, TRAIN_RUN, entry_point
+from haco_bench.policies import KEPT_DIR, TRAIN_ARGS, TRAIN_RUN, entry_point
 from haco_bench.registration import env_id, resolve_task
 from haco_bench.tasks.spec import VALIDATION_SEED_START
 
@@ -107,11 +109,21 @@ def load_recipe(path: str | Path) -> Recipe:
             raise RecipeError(
                 f"recipe {path}: [policies.{name}] needs policy and steps, may have {sorted(TRAIN_KEYS)}"
             )
-    select = {"seeds": 10, "inference": [{}], "max_steps": None, **raw.get("select", {})}
-    if set(select) - {"seeds", "inference", "max_steps"} or not select["inference"]:
+    select = {"seeds": 10, "inference": [{}], "max_steps": None, "steps": None,
+              **raw.get("select", {})}  # fmt: skip
+    if set(select) - {"seeds", "inference", "max_steps", "steps"} or not select["inference"]:
         raise RecipeError(
-            f"recipe {path}: [select] takes seeds, max_steps and a non-empty inference list"
+            f"recipe {path}: [select] takes seeds, max_steps, steps and a non-empty inference list"
         )
+    for name, p in policies.items():
+        every = p.get("checkpoint_every", 1000)
+        for k in select["steps"] or ():
+            if type(k) is not int or not 0 < k <= p["steps"] or (k % every and k != p["steps"]):
+                raise RecipeError(
+                    f"recipe {path}: [select] steps: {k!r} is not a checkpoint step of "
+                    f"[policies.{name}] (a multiple of checkpoint_every={every} up to "
+                    f"steps={p['steps']})"
+                )
     ev = {"episodes": 50, "max_steps": None, **raw.get("evaluate", {})}
     if set(ev) != {"episodes", "max_steps"}:
         raise RecipeError(f"recipe {path}: [evaluate] takes episodes and max_steps")
@@ -156,8 +168,10 @@ class Runner:
 
     def train(self, cell: Cell, data: Path, out: Path) -> None:
         p = self.recipe.policies[cell.policy]
+        keep = tuple(self.recipe.select["steps"] or ())
         args = entry_point(TRAIN_ARGS)(dataset=str(data), out=str(out), progress=self.progress,
-                                  resume=(out / "train_state.pt").exists(), **p)  # fmt: skip
+                                  resume=(out / "train_state.pt").exists(), keep_steps=keep,
+                                  **p)  # fmt: skip
         entry_point(TRAIN_RUN)(args)
 
     def run_eval(self, ckpt: Path, task: str, episodes: int, seed: int | None, out: Path,
@@ -176,6 +190,18 @@ class Runner:
         )  # fmt: skip
 
     # ------------------------------------------------------------------------- a cell
+    def candidates(self, cell: Cell) -> list[tuple[int, dict]]:
+        """The (training step, inference settings) pairs that selection tries, in order:
+        every ``[select] steps`` entry (default the last step) with every inference entry."""
+        sel = self.recipe.select
+        steps = sel["steps"] or [self.recipe.policies[cell.policy]["steps"]]
+        return [(s, inf) for s in steps for inf in sel["inference"]]
+
+    def checkpoint(self, run_dir: Path, cell: Cell, step: int) -> Path:
+        """The inference checkpoint of ``step`` of the cell's training run."""
+        last = step == self.recipe.policies[cell.policy]["steps"]
+        return run_dir if last else entry_point(KEPT_DIR)(run_dir, step)
+
     def inputs(self, cell: Cell, data: Path) -> dict[str, Any]:
         r = self.recipe
         return {
@@ -219,24 +245,26 @@ class Runner:
         atomic_write_json(state_path, state)
         stage("train", lambda: self.train(cell, data, ckpt))
 
+        candidates = self.candidates(cell)
+
         def select() -> dict[str, Any]:
-            scores = []
-            for k, inf in enumerate(self.recipe.select["inference"]):
-                sel = self.recipe.select
-                res = self.run_eval(ckpt, task, sel["seeds"], VALIDATION_SEED_START,
-                                    cdir / "select" / f"{k}.json", inf, cell.policy,
-                                    sel["max_steps"])  # fmt: skip
+            scores, sel = [], self.recipe.select
+            for k, (step, inf) in enumerate(candidates):
+                res = self.run_eval(self.checkpoint(ckpt, cell, step), task, sel["seeds"],
+                                    VALIDATION_SEED_START, cdir / "select" / f"{k}.json", inf,
+                                    cell.policy, sel["max_steps"])  # fmt: skip
                 scores.append(res["tasks"][env_id(resolve_task(task))]["summary"]["successes"])
             best = max(range(len(scores)), key=lambda k: (scores[k], -k))
-            return {"successes": scores, "chosen": best}
+            return {"successes": scores, "chosen": best, "step": candidates[best][0]}
 
         chosen = stage("select", select)["chosen"]
-        inference = self.recipe.select["inference"][chosen]
+        step, inference = candidates[chosen]
+        final_ckpt = self.checkpoint(ckpt, cell, step)
 
         def final() -> str:
             out = cdir / "eval.json"
             ev = self.recipe.evaluate
-            self.run_eval(ckpt, task, ev["episodes"], None, out, inference, cell.policy,
+            self.run_eval(final_ckpt, task, ev["episodes"], None, out, inference, cell.policy,
                           ev["max_steps"])  # fmt: skip
             results = self.workdir / "results"
             results.mkdir(exist_ok=True)

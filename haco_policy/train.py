@@ -126,6 +126,9 @@ class TrainArgs:
     """EMA decay of the weights, e.g. 0.999 (the checkpoint then holds the EMA weights)"""
     checkpoint_every: int = 1000
     """steps between checkpoints (and at the end)"""
+    keep_steps: tuple[int, ...] = dataclasses.field(default=(), metadata={"metavar": "STEP"})
+    """also keep the inference checkpoint of each of these steps, in out/steps/STEP (to
+    select a checkpoint over training); each a multiple of --checkpoint-every or --steps"""
     progress: bool = True
     """show a progress bar"""
     init: str | Path | None = dataclasses.field(
@@ -159,6 +162,15 @@ class TrainArgs:
             raise TrainError(
                 f"new_lr_scale must be a number in (0, 1000], got {self.new_lr_scale!r}"
             )
+        for k in self.keep_steps:
+            if (
+                not isinstance(k, int) or isinstance(k, bool) or not 0 < k <= self.steps
+                or (k % self.checkpoint_every and k != self.steps)
+            ):  # fmt: skip
+                raise TrainError(
+                    f"keep_steps: {k!r} is not a checkpoint step (a multiple of "
+                    f"checkpoint_every={self.checkpoint_every} up to steps={self.steps})"
+                )
         if self.policy not in POLICY_NAMES:
             raise TrainError(f"policy must be one of {list(POLICY_NAMES)}, got {self.policy!r}")
         if self.override and not self.resume:
@@ -256,7 +268,10 @@ def run_training(args: TrainArgs) -> Path:
                 "segments": run.record["segments"], "smooth": smooth, "wall_s": wall_s,
                 "last_logs": logs,
             }  # fmt: skip
-            write_checkpoint(run, state, ema_model if ema_model is not None else model)
+            final = ema_model if ema_model is not None else model
+            if done in a.keep_steps:  # before train_state.pt: a kill between redoes the step
+                write_checkpoint(run, state, final, state_written=True, out=kept_dir(run.out, done))
+            write_checkpoint(run, state, final)
     bar.close()
     if run.start >= a.steps and checkpoint_step(run.out) != run.start:
         # killed after the last step's train_state.pt and before its checkpoint: write
@@ -274,19 +289,29 @@ def checkpoint_step(out: Path) -> int | None:
         return None
 
 
+def kept_dir(out: str | Path, step: int) -> Path:
+    """Where a run in ``out`` keeps the inference checkpoint of ``step`` (``keep_steps``)."""
+    return Path(out) / "steps" / str(step)
+
+
 def write_checkpoint(
-    run: Run, state: dict[str, Any], model: torch.nn.Module, state_written: bool = False
+    run: Run,
+    state: dict[str, Any],
+    model: torch.nn.Module,
+    state_written: bool = False,
+    out: Path | None = None,
 ) -> None:
     """``train_state.pt`` (unless ``state_written``), then the inference checkpoint
-    (``model``'s weights; its ``extra`` from the state), each written atomically;
-    TrainError in one line if the run directory cannot be written."""
+    (``model``'s weights; its ``extra`` from the state) into ``out`` (default the run's
+    directory), each written atomically; TrainError in one line if the run directory
+    cannot be written."""
     extra = {"step": state["step"], "loss": state.get("smooth"),
              "last_logs": state.get("last_logs", {}), "train": run.record,
              "wall_s": state.get("wall_s", 0.0)}  # fmt: skip
     try:
         if not state_written:
             save_state(run.state_path, state)
-        checkpoint.save(run.out, model, run.cfg, run.windows.stats, extra)
+        checkpoint.save(run.out if out is None else out, model, run.cfg, run.windows.stats, extra)
     except OSError as err:
         raise TrainError(f"cannot write the run directory {run.out}: {one_line(err)}") from None
 

@@ -111,6 +111,26 @@ def test_a_killed_run_resumes_where_it_stopped(tmp_path, monkeypatch):
     ).stat().st_mtime_ns == trained
 
 
+def test_selection_over_training_steps_uses_the_kept_checkpoints(tmp_path):
+    text = RECIPE.replace("steps = 2\n", "steps = 4\ncheckpoint_every = 2\n").replace(
+        "inference = [{}, {noise_scale = 0.5}]", "inference = [{}]\nsteps = [2, 4]"
+    )
+    wd = tmp_path / "wd"
+    rp.reproduce(_recipe(tmp_path, text), workdir=wd, progress=False)
+    cell = wd / "cells" / "haco__cap"
+    kept = json.loads((cell / "train" / "steps" / "2" / "config.json").read_text())
+    last = json.loads((cell / "train" / "config.json").read_text())
+    assert kept["extra"]["step"] == 2 and last["extra"]["step"] == 4
+    assert kept["weights_sha256"] != last["weights_sha256"]
+    sel = _state(wd)["stages"]["select"]["result"]
+    assert len(sel["successes"]) == 2 and sel["step"] == (2, 4)[sel["chosen"]]
+    specs = [load_result(cell / "select" / f"{k}.json")["policy"]["spec"] for k in range(2)]
+    assert specs == [str(cell / "train" / "steps" / "2"), str(cell / "train")]
+    final = load_result(wd / "results" / "haco__cap.json")
+    assert final["policy"]["spec"] == specs[sel["chosen"]]
+    assert final["tasks"]["HACo/UnscrewCap-v0"]["seeds"][0] == 1_000_000
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -119,6 +139,7 @@ def test_a_killed_run_resumes_where_it_stopped(tmp_path, monkeypatch):
         (RECIPE.replace("steps = 2\n", "steps = 2\nbogus = 1\n"), "[policies.haco] needs"),
         ("cells = [['haco', 'other']]\n" + RECIPE, "is not [policy, data]"),
         ("name = [", "not valid TOML"),
+        (RECIPE.replace("[select]\n", "[select]\nsteps = [1]\n"), "not a checkpoint step"),
     ],
 )
 def test_bad_recipes_are_one_line_errors(tmp_path, capsys, text, message):

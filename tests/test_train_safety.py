@@ -102,6 +102,41 @@ def test_a_kill_between_the_last_state_and_its_checkpoint_is_mended_on_resume(
     assert same(load_file(whole / "model.safetensors"), load_file(cut / "model.safetensors"))
 
 
+def test_kept_steps_hold_their_step_checkpoints_and_survive_a_kill(
+    tiny_dataset, tmp_path, monkeypatch
+):
+    """``keep_steps``: out/steps/STEP holds the inference checkpoint the run wrote at STEP
+    (a kill after it and before the step's train state redoes the step on resume, to the
+    same weights); a step that is not a checkpoint step is refused in one line."""
+    kw = dict(KW, steps=4, checkpoint_every=1, ema=0.9, keep_steps=(2, 4))
+    whole = train(tiny_dataset, tmp_path / "whole", **kw)
+    kept = whole / "steps" / "2"
+    assert extra(kept)["step"] == 2 and extra(whole / "steps" / "4")["step"] == 4
+    assert same(load_file(whole / "steps" / "4" / "model.safetensors"),
+                load_file(whole / "model.safetensors"))  # fmt: skip
+    assert not same(load_file(kept / "model.safetensors"), load_file(whole / "model.safetensors"))
+    saved = train_mod.save_state
+
+    def killed_after_the_kept_checkpoint(path, st):
+        if st["step"] == 2:
+            raise KeyboardInterrupt
+        saved(path, st)
+
+    monkeypatch.setattr(train_mod, "save_state", killed_after_the_kept_checkpoint)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_dataset, tmp_path / "cut", **kw)
+    monkeypatch.undo()
+    cut = tmp_path / "cut"
+    assert state(cut)["step"] == 1 and extra(cut / "steps" / "2")["step"] == 2
+    train(tiny_dataset, cut, resume=True, **kw)
+    for step in ("2", "4"):
+        a, b = (load_file(r / "steps" / step / "model.safetensors") for r in (whole, cut))
+        assert same(a, b)
+    with pytest.raises(TrainError, match="keep_steps: 3 is not a checkpoint step"):
+        train(tiny_dataset, tmp_path / "bad", **dict(kw, checkpoint_every=2, keep_steps=(3,)))
+    assert not (tmp_path / "bad").exists()
+
+
 @pytest.fixture(scope="module")
 def four_steps(tiny_dataset, tmp_path_factory):
     """A 4-step run of ``KW`` (no EMA): copy it before resuming it."""
