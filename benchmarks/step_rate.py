@@ -3,11 +3,13 @@
 For each phase (random actions near the start pose; a scripted episode with contact:
 for UnscrewCap the press-turn-lift primitives of `haco_bench.expert` at their default,
 gentle settings, for the other tasks the task's own force-blind plan) the env is stepped
-and after each control
-step the raw reference replays `mj_step` × substeps from the state before it with the
-same controls on the same compiled model, so the ratio isolates what the env adds (IK,
-sensing, task checks, rendering); the two timings interleave step by step, so a CPU
-whose speed drifts (a shared VM) slows both alike. Each task and phase first runs once
+and after each control step the raw reference replays `mj_step` × substeps from the
+state before it with the same controls on the same compiled model, so the ratio isolates
+what the env adds (IK, sensing, task checks, rendering); the two timings interleave step
+by step, so a CPU whose speed drifts (a shared VM) slows both alike. "cpu ratio" is the
+same ratio from the thread's CPU time (`time.thread_time`): it leaves out time the host
+takes the vCPU away, though not a neighbour's pressure on shared caches. Each task and
+phase first runs once
 untimed, so the compiled kernels' one-time load at their first call in a process is not
 counted as a per-step cost.
 
@@ -107,21 +109,24 @@ def measure(
     # same controls: the env and raw timings interleave, so CPU clock drift hits both
     m, d_raw = env.model, mujoco.MjData(env.model)
     state = np.empty(mujoco.mj_stateSize(m, STATE))
-    env_s = raw_s = 0.0
+    env_s = raw_s = env_cpu = raw_cpu = 0.0
     n, ncon = 0, []
+    clock, cpu = time.perf_counter, time.thread_time
     for a in acts:
         n += 1
         mujoco.mj_getState(m, env.data, state, STATE)
-        t0 = time.perf_counter()
+        c0, t0 = cpu(), clock()
         env.step(a)
-        t1 = time.perf_counter()
+        t1, c1 = clock(), cpu()
         mujoco.mj_setState(m, d_raw, state, STATE)
         d_raw.ctrl[:] = env.data.ctrl
-        t2 = time.perf_counter()
+        c2, t2 = cpu(), clock()
         mujoco.mj_step(m, d_raw, env.n_substeps)
-        t3 = time.perf_counter()
+        t3, c3 = clock(), cpu()
         env_s += t1 - t0
         raw_s += t3 - t2
+        env_cpu += c1 - c0
+        raw_cpu += c3 - c2
         ncon.append(env.data.ncon)
     env.close()
     return {
@@ -129,6 +134,7 @@ def measure(
         "raw_steps_per_s": n / raw_s,
         "ratio": raw_s / env_s,
         "mean_contacts": float(np.mean(ncon)),
+        "cpu_ratio": raw_cpu / env_cpu,  # the same from this thread's CPU time
     }
 
 
@@ -286,7 +292,8 @@ def main() -> None:
             f"{args.repeats} runs, {os.cpu_count()} CPUs, mujoco {mujoco.__version__}"
         )
         print(
-            f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} {'contacts':>8s}"
+            f"{'phase':8s} {'cameras':22s} {'env st/s':>9s} {'raw st/s':>9s} {'ratio':>6s} "
+            f"{'contacts':>8s} {'cpu ratio':>9s}"
         )
         for phase in ("random", "scripted"):
             for cams in ((),) if args.no_cameras else ((), ("ego", "left_wrist", "right_wrist")):
@@ -294,7 +301,8 @@ def main() -> None:
                 name = "none" if not cams else "3 x 128^2"
                 print(
                     f"{phase:8s} {name:22s} {r['env_steps_per_s']:9.1f} "
-                    f"{r['raw_steps_per_s']:9.1f} {r['ratio']:6.2f} {r['mean_contacts']:8.1f}"
+                    f"{r['raw_steps_per_s']:9.1f} {r['ratio']:6.2f} {r['mean_contacts']:8.1f} "
+                    f"{r['cpu_ratio']:9.2f}"
                 )
     if not args.no_workers:
         t0 = time.perf_counter()
