@@ -9,7 +9,8 @@ are the same to the bit. A kernel gets a model and data as their addresses
 integers, which is how the x86-64 and AArch64 calling conventions pass them.
 
 The symbols are resolved by name when a kernel is compiled or loaded from numba's cache,
-so the library is loaded for symbol lookup first, at import.
+so the library is loaded for symbol lookup first, at import; a library or symbol that is
+not there is an ImportError then, not a crash later.
 """
 
 from __future__ import annotations
@@ -20,9 +21,14 @@ import llvmlite.binding
 import mujoco
 from numba import types
 
-_LIBRARY = sorted(pathlib.Path(mujoco.__file__).parent.glob("libmujoco.so*"))
+_PACKAGE = pathlib.Path(mujoco.__file__).parent
+_LIBRARY = [p for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
+            for p in sorted(_PACKAGE.glob(pattern))]  # fmt: skip
 if not _LIBRARY:
-    raise ImportError(f"no libmujoco.so next to {mujoco.__file__}")
+    raise ImportError(
+        f"haco_bench.sim.mjc: no MuJoCo library (libmujoco.so*, libmujoco*.dylib, mujoco.dll) "
+        f"in {_PACKAGE}"
+    )
 llvmlite.binding.load_library_permanently(str(_LIBRARY[0]))
 
 _P, _INT = types.intp, types.int32  # a pointer, an int
@@ -38,3 +44,19 @@ mju_mat2Quat = types.ExternalFunction("mju_mat2Quat", _VOID(_P, _P))  # (quat (4
 mju_subQuat = types.ExternalFunction("mju_subQuat", _VOID(_P, _P, _P))  # (res (3,), qa, qb)
 # (res (3,), mat (9,), vec (3,))
 mju_mulMatVec3 = types.ExternalFunction("mju_mulMatVec3", _VOID(_P, _P, _P))
+
+_UNRESOLVED = [
+    f.symbol
+    for f in (
+        mj_kinematics,
+        mj_comPos,
+        mj_jacSite,
+        mj_jac,
+        mju_mat2Quat,
+        mju_subQuat,
+        mju_mulMatVec3,
+    )
+    if not llvmlite.binding.address_of_symbol(f.symbol)
+]
+if _UNRESOLVED:
+    raise ImportError(f"haco_bench.sim.mjc: {_LIBRARY[0]} lacks {_UNRESOLVED}")
