@@ -325,6 +325,26 @@ def test_the_code_hash_covers_the_task_its_plan_and_the_physics():
     assert code_sha256("open_book") != code_sha256("unscrew_cap")
 
 
+def test_table_one_puts_a_policys_per_task_results_on_one_row(tmp_path):
+    """One result file per task (a reproduce recipe's cells) under one policy name share
+    its Table I row; once two of the name's results cover the same task, each has a row."""
+    lb = tmp_path / "lb"
+    lb.mkdir()
+    for task in ("UnscrewCap-v0", "OpenBook-v0"):
+        r = evaluate("random", task, out=lb / f"cells__{task}.json", episodes=2,
+                     max_steps=STEPS, progress=False, workers=1, name="cells")  # fmt: skip
+        assert list(r["tasks"]) == [f"HACo/{task}"]
+    table = leaderboard.render(lb).split("## Per task")[0]
+    row = r"\| cells \[1, 2\] \| \d/2 \| n/r \| n/r \| \d/2 \| n/r \| \d+ % \(2 of 5 tasks\) \|"
+    assert re.search(row, table) and table.count("| cells [") == 1
+    evaluate("random", "OpenBook-v0", out=lb / "again.json", episodes=3, max_steps=STEPS,
+             progress=False, workers=1, name="cells")  # fmt: skip
+    page = leaderboard.render(lb)
+    table = page.split("## Per task")[0]
+    assert table.count("| cells [") == 3 and "| cells [1, " not in table
+    assert page.count("**cells**") == 3  # each file keeps its own provenance entry
+
+
 def test_table_one_gives_the_first_twenty_beside_a_longer_row(tmp_path):
     res = _eval(tmp_path / "run", policy="random", episodes=2)
     r = json.loads(json.dumps(res))
