@@ -115,15 +115,13 @@ def load_recipe(path: str | Path) -> Recipe:
         raise RecipeError(
             f"recipe {path}: [select] takes seeds, max_steps, steps and a non-empty inference list"
         )
-    for name, p in policies.items():
-        every = p.get("checkpoint_every", 1000)
-        for k in select["steps"] or ():
-            if type(k) is not int or not 0 < k <= p["steps"] or (k % every and k != p["steps"]):
-                raise RecipeError(
-                    f"recipe {path}: [select] steps: {k!r} is not a checkpoint step of "
-                    f"[policies.{name}] (a multiple of checkpoint_every={every} up to "
-                    f"steps={p['steps']})"
-                )
+    for name, p in policies.items():  # each setting, keeping [select] steps, checked now
+        try:
+            entry_point(TRAIN_ARGS)(
+                dataset="", out="", keep_steps=tuple(select["steps"] or ()), **p
+            )
+        except (HacoError, TypeError) as err:
+            raise RecipeError(f"recipe {path}: [policies.{name}]: {one_line(err)}") from None
     ev = {"episodes": 50, "max_steps": None, **raw.get("evaluate", {})}
     if set(ev) != {"episodes", "max_steps"}:
         raise RecipeError(f"recipe {path}: [evaluate] takes episodes and max_steps")

@@ -308,12 +308,13 @@ def write_checkpoint(
     extra = {"step": state["step"], "loss": state.get("smooth"),
              "last_logs": state.get("last_logs", {}), "train": run.record,
              "wall_s": state.get("wall_s", 0.0)}  # fmt: skip
+    out = run.out if out is None else out
     try:
         if not state_written:
             save_state(run.state_path, state)
-        checkpoint.save(run.out if out is None else out, model, run.cfg, run.windows.stats, extra)
+        checkpoint.save(out, model, run.cfg, run.windows.stats, extra)
     except OSError as err:
-        raise TrainError(f"cannot write the run directory {run.out}: {one_line(err)}") from None
+        raise TrainError(f"cannot write the run directory {out}: {one_line(err)}") from None
 
 
 def prepare(args: TrainArgs) -> Run:
