@@ -3,6 +3,7 @@ and in an earlier commit measured in the same run, as ratios (issue 30's yardsti
 
     python benchmarks/train_rate.py --dataset DS [--policy haco] [--batch-size 32]
         [--steps 20] [--rounds 2] [--reference REV | --no-reference] [--threads 2]
+        [--recipe RECIPE [--recipe-policy NAME] [--reference-cell-steps 20000]]
 
 - decode: `TrainingWindows` over DS (every episode decoded into memory), seconds, cold;
 - reuse: the same for the next training on DS (the decoded-windows cache where the code
@@ -11,7 +12,12 @@ and in an earlier commit measured in the same run, as ratios (issue 30's yardsti
 - train: steps/s of the real training loop (`haco_policy.train.train`: sampling, forward,
   backward, clipping, AdamW, EMA) by its own clock (the checkpoint's ``wall_s``), from a
   run of ``--warm`` steps and one of ``--warm + --steps``: the difference leaves out the
-  first steps' warm-up.
+  first steps' warm-up;
+- cell (with ``--recipe``): the minutes one cell's training stage takes at these rates,
+  the cold decode plus the recipe's steps over steps/s. Here the training runs the
+  recipe policy's setting (config, batch size, decision weight); the reference keeps its
+  defaults and ``--reference-cell-steps`` (20,000: the setting of every HACo run before
+  issue 30), so the ratio is the whole gain, code and setting together.
 
 ``--reference REV`` (default: e518c5c, the code before issue 30) is measured from a
 temporary git worktree of REV, by this same file run with that tree first on the import
@@ -34,6 +40,7 @@ import numpy as np
 import torch
 
 import haco_policy
+from haco_bench.reproduce import load_recipe
 from haco_policy.haco.windows import TrainingWindows
 from haco_policy.train import open_datasets, resolve_config, train
 
@@ -41,10 +48,17 @@ REPO = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = "e518c5c"
 
 
-def measure(dataset: str, policy: str, batch: int, steps: int, warm: int) -> dict[str, float]:
-    """One round of the three figures, in this process (its code: whatever is imported)."""
+RECIPE_SETTINGS = ("config", "decision_weight")  # the recipe's settings the loop runs with
+
+
+def measure(
+    dataset: str, policy: str, batch: int, steps: int, warm: int, settings: dict | None = None
+) -> dict[str, float]:
+    """One round of the three figures, in this process (its code: whatever is imported);
+    ``settings``: more `haco-bench train` settings (a config's overrides, …)."""
+    settings = settings or {}
     ds = open_datasets(dataset)
-    cfg = resolve_config(None, ds, policy)
+    cfg = resolve_config(settings.get("config"), ds, policy)
     os.environ["HACO_WINDOWS_CACHE"] = "0"  # a cold decode
     t0 = time.perf_counter()
     windows = TrainingWindows(ds, cfg, progress=False)
@@ -64,7 +78,8 @@ def measure(dataset: str, policy: str, batch: int, steps: int, warm: int) -> dic
     with tempfile.TemporaryDirectory() as tmp:
         for n in (warm, warm + steps):
             out = train(dataset, Path(tmp) / f"run{n}", policy=policy, steps=n,
-                        batch_size=batch, checkpoint_every=10**9, progress=False)  # fmt: skip
+                        batch_size=batch, checkpoint_every=10**9, progress=False,
+                        **settings)  # fmt: skip
             walls.append(json.loads((Path(out) / "config.json").read_text())["extra"]["wall_s"])
     return {
         "decode_s": decode_s,
@@ -117,8 +132,20 @@ def main() -> None:
     ref = p.add_mutually_exclusive_group()
     ref.add_argument("--reference", default=DEFAULT_REFERENCE, metavar="REV")
     ref.add_argument("--no-reference", action="store_true")
+    p.add_argument("--recipe", help="also time a cell of this recipe (its policy's setting)")
+    p.add_argument("--recipe-policy", default="haco", help="the recipe's [policies.NAME]")
+    p.add_argument("--reference-cell-steps", type=int, default=20_000,
+                   help="the reference's training steps per cell")  # fmt: skip
     p.add_argument("--one-round", action="store_true", help=argparse.SUPPRESS)  # internal
     args = p.parse_args()
+    settings, cell_steps = {}, None
+    if args.recipe:
+        section = load_recipe(args.recipe).policies.get(args.recipe_policy)
+        if section is None:
+            raise SystemExit(f"train_rate: {args.recipe} has no [policies.{args.recipe_policy}]")
+        args.policy, args.batch_size = section["policy"], section.get("batch_size", 32)
+        settings = {k: section[k] for k in RECIPE_SETTINGS if k in section}
+        cell_steps = section["steps"]
     torch.set_num_threads(args.threads)
     if not Path(args.dataset).is_dir():
         raise SystemExit(f"train_rate: no dataset directory {args.dataset}")
@@ -132,7 +159,8 @@ def main() -> None:
     here, there = [], []
     try:
         for k in range(args.rounds):
-            here.append(measure(args.dataset, args.policy, args.batch_size, args.steps, args.warm))
+            here.append(measure(args.dataset, args.policy, args.batch_size, args.steps, args.warm,
+                                settings))  # fmt: skip
             if tree is not None:
                 there.append(reference_round(tree, args))
             print(f"round {k + 1}/{args.rounds}: here {here[-1]}" + (f", reference {there[-1]}" if there else ""),
@@ -161,6 +189,17 @@ def main() -> None:
             ratio = med[key] / ref_med if key == "steps_per_s" else ref_med / med[key]
             line += f" {ref_med:10.3f} {ratio:6.2f}x"
         print(line + f"  ({unit})")
+    if cell_steps is not None:
+        here_min = (med["decode_s"] + cell_steps / med["steps_per_s"]) / 60
+        line = f"{'cell_min':12s} {here_min:10.1f}"
+        if there:
+            ref = {k: float(np.median([r[k] for r in there])) for k in there[0]}
+            ref_min = (ref["decode_s"] + args.reference_cell_steps / ref["steps_per_s"]) / 60
+            line += f" {ref_min:10.1f} {ref_min / here_min:6.2f}x"
+        print(line + f"  (min: decode + {cell_steps:,} steps here"
+              + (f", {args.reference_cell_steps:,} there)" if there else ")"))  # fmt: skip
+        print(f"here: [policies.{args.recipe_policy}] of {args.recipe}: batch {args.batch_size}, "
+              f"{json.dumps(settings)}")  # fmt: skip
     if there:
         print(f"reference: {args.reference}; ratios > 1 mean faster here")
 
