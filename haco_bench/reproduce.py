@@ -15,7 +15,9 @@ dataset). Per cell, in ``WORKDIR/cells/POLICY__DATA/``:
    those training steps (kept by the training as ``train/steps/STEP``); the best success
    count wins, the first on a tie;
 4. evaluate: the chosen candidate once on the task's eval seeds (``eval.json``), copied to
-   ``WORKDIR/results/`` and rendered into ``WORKDIR/leaderboard.md``.
+   ``WORKDIR/results/`` and rendered into ``WORKDIR/leaderboard.md``. Every result is
+   named ``RECIPE:POLICY`` (e.g. ``table1:haco``), so a recipe's cells keep their own
+   leaderboard row beside results of the same policy type made by other commands.
 
 ``cell.json`` records the cell's inputs (its recipe sections, the dataset's metadata hash,
 the code's hash) and each stage's wall time, written atomically after every stage. A
@@ -152,6 +154,10 @@ class Runner:
         self.recipe, self.workdir, self.workers, self.progress = recipe, workdir, workers, progress
         self.code = code_hash()
 
+    def result_name(self, cell: Cell) -> str:
+        """The name a cell's results carry: ``RECIPE:POLICY``."""
+        return f"{self.recipe.name}:{cell.policy}"
+
     # ----------------------------------------------------------------------- stages
     def dataset(self, name: str) -> Path:
         d = self.recipe.data[name]
@@ -250,7 +256,7 @@ class Runner:
             for k, (step, inf) in enumerate(candidates):
                 res = self.run_eval(self.checkpoint(ckpt, cell, step), task, sel["seeds"],
                                     VALIDATION_SEED_START, cdir / "select" / f"{k}.json", inf,
-                                    cell.policy, sel["max_steps"])  # fmt: skip
+                                    self.result_name(cell), sel["max_steps"])  # fmt: skip
                 scores.append(res["tasks"][env_id(resolve_task(task))]["summary"]["successes"])
             best = max(range(len(scores)), key=lambda k: (scores[k], -k))
             return {"successes": scores, "chosen": best, "step": candidates[best][0]}
@@ -262,8 +268,8 @@ class Runner:
         def final() -> str:
             out = cdir / "eval.json"
             ev = self.recipe.evaluate
-            self.run_eval(final_ckpt, task, ev["episodes"], None, out, inference, cell.policy,
-                          ev["max_steps"])  # fmt: skip
+            self.run_eval(final_ckpt, task, ev["episodes"], None, out, inference,
+                          self.result_name(cell), ev["max_steps"])  # fmt: skip
             results = self.workdir / "results"
             results.mkdir(exist_ok=True)
             shutil.copyfile(out, results / f"{cell.dirname}.json")

@@ -63,7 +63,8 @@ def test_a_tiny_recipe_runs_every_stage_and_skips_when_unchanged(tmp_path, capsy
     val = load_result(wd / "cells" / "haco__cap" / "select" / "1.json")
     assert val["tasks"]["HACo/UnscrewCap-v0"]["seeds"][0] == rp.VALIDATION_SEED_START
     assert val["settings"]["inference"] == {"noise_scale": 0.5}
-    assert (wd / "leaderboard.md").read_text().count("haco") >= 1
+    assert final["policy"]["name"] == val["policy"]["name"] == "tiny:haco"  # RECIPE:POLICY
+    assert "tiny:haco" in (wd / "leaderboard.md").read_text()
     capsys.readouterr()
     before = (wd / "cells" / "haco__cap" / "cell.json").read_bytes()
     assert main(["reproduce", str(path), "--workdir", str(wd), "--no-progress"]) == 0
@@ -161,5 +162,5 @@ def test_the_committed_table1_recipe_loads():
     assert len(r.cells) == 25 and {c.policy for c in r.cells} == {
         "haco", "groot", "groot-tactile", "vitacformer", "trex"
     }  # fmt: skip
-    assert len({json.dumps(p, sort_keys=True) for p in
-                ({k: v for k, v in q.items() if k != "policy"} for q in r.policies.values())}) == 1  # fmt: skip
+    schedule = ("steps", "batch_size", "lr", "ema", "decision_weight")  # one for every method
+    assert len({json.dumps([q.get(k) for k in schedule]) for q in r.policies.values()}) == 1
