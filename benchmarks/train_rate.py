@@ -3,7 +3,7 @@ and in an earlier commit measured in the same run, as ratios (issue 30's yardsti
 
     python benchmarks/train_rate.py --dataset DS [--policy haco] [--batch-size 32]
         [--steps 20] [--rounds 2] [--reference REV | --no-reference] [--threads 2]
-        [--recipe RECIPE [--recipe-policy NAME] [--reference-cell-steps 20000]]
+        [--config JSON] [--recipe RECIPE [--recipe-policy NAME] [--reference-cell-steps N]]
 
 - decode: `TrainingWindows` over DS (every episode decoded into memory), seconds, cold;
 - reuse: the same for the next training on DS (the decoded-windows cache where the code
@@ -18,6 +18,9 @@ and in an earlier commit measured in the same run, as ratios (issue 30's yardsti
   recipe policy's setting (config, batch size, decision weight); the reference keeps its
   defaults and ``--reference-cell-steps`` (20,000: the setting of every HACo run before
   issue 30), so the ratio is the whole gain, code and setting together.
+
+``--config JSON`` trains here with those config overrides (the reference keeps its
+defaults): what one network size does to the step.
 
 ``--reference REV`` (default: e518c5c, the code before issue 30) is measured from a
 temporary git worktree of REV, by this same file run with that tree first on the import
@@ -132,13 +135,17 @@ def main() -> None:
     ref = p.add_mutually_exclusive_group()
     ref.add_argument("--reference", default=DEFAULT_REFERENCE, metavar="REV")
     ref.add_argument("--no-reference", action="store_true")
+    p.add_argument("--config", type=json.loads, metavar="JSON",
+                   help="config overrides here (e.g. a network size)")  # fmt: skip
     p.add_argument("--recipe", help="also time a cell of this recipe (its policy's setting)")
     p.add_argument("--recipe-policy", default="haco", help="the recipe's [policies.NAME]")
     p.add_argument("--reference-cell-steps", type=int, default=20_000,
                    help="the reference's training steps per cell")  # fmt: skip
     p.add_argument("--one-round", action="store_true", help=argparse.SUPPRESS)  # internal
     args = p.parse_args()
-    settings, cell_steps = {}, None
+    settings, cell_steps = ({"config": args.config} if args.config else {}), None
+    if args.recipe and args.config:
+        raise SystemExit("train_rate: --config or --recipe (which brings its own config), not both")
     if args.recipe:
         section = load_recipe(args.recipe).policies.get(args.recipe_policy)
         if section is None:
@@ -198,8 +205,9 @@ def main() -> None:
             line += f" {ref_min:10.1f} {ref_min / here_min:6.2f}x"
         print(line + f"  (min: decode + {cell_steps:,} steps here"
               + (f", {args.reference_cell_steps:,} there)" if there else ")"))  # fmt: skip
-        print(f"here: [policies.{args.recipe_policy}] of {args.recipe}: batch {args.batch_size}, "
-              f"{json.dumps(settings)}")  # fmt: skip
+        print(f"here: [policies.{args.recipe_policy}] of {args.recipe}")
+    if settings:
+        print(f"here: batch {args.batch_size}, {json.dumps(settings)}")
     if there:
         print(f"reference: {args.reference}; ratios > 1 mean faster here")
 
