@@ -43,7 +43,6 @@ import numpy as np
 import torch
 
 import haco_policy
-from haco_bench.reproduce import load_recipe
 from haco_policy.haco.windows import TrainingWindows
 from haco_policy.train import open_datasets, resolve_config, train
 
@@ -146,7 +145,9 @@ def main() -> None:
     settings, cell_steps = ({"config": args.config} if args.config else {}), None
     if args.recipe and args.config:
         raise SystemExit("train_rate: --config or --recipe (which brings its own config), not both")
-    if args.recipe:
+    if args.recipe:  # here only: the reference tree may predate haco_bench.reproduce
+        from haco_bench.reproduce import load_recipe
+
         section = load_recipe(args.recipe).policies.get(args.recipe_policy)
         if section is None:
             raise SystemExit(f"train_rate: {args.recipe} has no [policies.{args.recipe_policy}]")
