@@ -224,8 +224,9 @@ def _leaderboard(args: argparse.Namespace) -> int:
 def _reproduce(args: argparse.Namespace) -> int:
     only = [c for part in args.only for c in part.split(",") if c]
     wd = reproduce(args.recipe, workdir=args.workdir, only=only, workers=args.workers,
-                   progress=not args.no_progress)  # fmt: skip
-    print(f"reproduce: {args.recipe} done in {wd}")
+                   progress=not args.no_progress, stop_after=args.stop_after)  # fmt: skip
+    what = f"stopped after {args.stop_after}" if args.stop_after else "done"
+    print(f"reproduce: {args.recipe} {what} in {wd}")
     return 0
 
 
@@ -296,6 +297,9 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="collection and evaluation workers")
     p.add_argument("--workdir", default=None,
                    help="where datasets, runs and results go (default runs/reproduce/NAME)")  # fmt: skip
+    p.add_argument("--stop-after", choices=("collect", "train", "select"), default=None,
+                   help="end each cell after this stage (select: compare settings on the "
+                   "validation seeds without the eval seeds); rerun without it to finish")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_reproduce)
     return parser

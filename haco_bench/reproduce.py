@@ -23,7 +23,10 @@ dataset). Per cell, in ``WORKDIR/cells/POLICY__DATA/``:
 the code's hash) and each stage's wall time, written atomically after every stage. A
 done cell whose inputs are unchanged is skipped; one whose inputs changed is set aside to
 ``cells/POLICY__DATA.old-N`` (nothing is deleted) and redone. Every stage resumes after a
-kill, so rerunning the command finishes what was left.
+kill, so rerunning the command finishes what was left. ``stop_after`` (``collect``,
+``train`` or ``select``) ends every cell after that stage, undone: a setting can be
+compared on the validation seeds without spending the eval seeds, and the same command
+without it finishes the cells.
 """
 
 from __future__ import annotations
@@ -150,8 +153,16 @@ def code_hash() -> str:
 
 
 class Runner:
-    def __init__(self, recipe: Recipe, workdir: Path, workers: int, progress: bool) -> None:
+    def __init__(
+        self,
+        recipe: Recipe,
+        workdir: Path,
+        workers: int,
+        progress: bool,
+        stop_after: str | None = None,
+    ) -> None:
         self.recipe, self.workdir, self.workers, self.progress = recipe, workdir, workers, progress
+        self.stop_after = stop_after
         self.code = code_hash()
 
     def result_name(self, cell: Cell) -> str:
@@ -234,6 +245,9 @@ class Runner:
         if state["done"]:
             return state
         cdir.mkdir(parents=True, exist_ok=True)
+        if self.stop_after == "collect":
+            atomic_write_json(state_path, state)
+            return state
         task = self.recipe.data[cell.data]["task"]
         ckpt = cdir / "train"
 
@@ -248,6 +262,8 @@ class Runner:
 
         atomic_write_json(state_path, state)
         stage("train", lambda: self.train(cell, data, ckpt))
+        if self.stop_after == "train":
+            return state
 
         candidates = self.candidates(cell)
 
@@ -262,6 +278,8 @@ class Runner:
             return {"successes": scores, "chosen": best, "step": candidates[best][0]}
 
         chosen = stage("select", select)["chosen"]
+        if self.stop_after == "select":
+            return state
         step, inference = candidates[chosen]
         final_ckpt = self.checkpoint(ckpt, cell, step)
 
@@ -310,8 +328,12 @@ def reproduce(
     only: Sequence[str] = (),
     workers: int = 1,
     progress: bool = True,
+    stop_after: str | None = None,
 ) -> Path:
-    """Run (or finish) a recipe's cells; returns the work directory."""
+    """Run (or finish) a recipe's cells; returns the work directory. ``stop_after``: end
+    each cell after that stage (``collect``, ``train`` or ``select``)."""
+    if stop_after is not None and stop_after not in STAGES[:-1]:
+        raise RecipeError(f"stop_after must be one of {list(STAGES[:-1])}, got {stop_after!r}")
     r = load_recipe(recipe)
     cells = list(r.cells)
     if only:
@@ -324,5 +346,5 @@ def reproduce(
         cells = [c for c in cells if c.name in set(only)]
     wd = Path(workdir) if workdir is not None else Path("runs") / "reproduce" / r.name
     wd.mkdir(parents=True, exist_ok=True)
-    Runner(r, wd, workers, progress).run(cells)
+    Runner(r, wd, workers, progress, stop_after).run(cells)
     return wd

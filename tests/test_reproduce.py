@@ -164,3 +164,21 @@ def test_the_committed_table1_recipe_loads():
     }  # fmt: skip
     schedule = ("steps", "batch_size", "lr", "ema", "decision_weight")  # one for every method
     assert len({json.dumps([q.get(k) for k in schedule]) for q in r.policies.values()}) == 1
+
+
+def test_stop_after_select_spends_no_eval_seeds_and_a_rerun_finishes(tmp_path, monkeypatch):
+    wd, path = tmp_path / "wd", _recipe(tmp_path)
+    assert main(["reproduce", str(path), "--workdir", str(wd), "--no-progress",
+                 "--stop-after", "select"]) == 0  # fmt: skip
+    st = _state(wd)
+    assert not st["done"] and set(st["stages"]) == {"collect", "train", "select"}
+    assert not (wd / "cells" / "haco__cap" / "eval.json").exists()
+    assert not (wd / "results").exists()
+    seeds = []  # the finishing run: no training, no selection, only the eval seeds
+    real = rp.Runner.run_eval
+    monkeypatch.setattr(rp.Runner, "run_eval", lambda self, *a, **k: seeds.append(a[3]) or real(self, *a, **k))  # fmt: skip
+    monkeypatch.setattr(rp.Runner, "train", lambda *a: pytest.fail("trained again"))
+    rp.reproduce(path, workdir=wd, progress=False)
+    assert seeds == [None] and _state(wd)["done"]  # None: the task's eval seeds
+    with pytest.raises(rp.RecipeError, match="stop_after must be one of"):
+        rp.reproduce(path, workdir=wd, stop_after="evaluate")
