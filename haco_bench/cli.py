@@ -29,7 +29,7 @@ from haco_bench.eval.report import format_table
 from haco_bench.eval.runner import EvalArgs
 from haco_bench.policies import TRAIN_ARGS, TRAIN_RUN, entry_point
 from haco_bench.registration import registered_tasks, resolve_task
-from haco_bench.reproduce import reproduce
+from haco_bench.reproduce import STAGES, reproduce
 from haco_bench.serving.server import ServeArgs, serve
 
 
@@ -297,7 +297,7 @@ def build_parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="collection and evaluation workers")
     p.add_argument("--workdir", default=None,
                    help="where datasets, runs and results go (default runs/reproduce/NAME)")  # fmt: skip
-    p.add_argument("--stop-after", choices=("collect", "train", "select"), default=None,
+    p.add_argument("--stop-after", choices=STAGES[:-1], default=None,
                    help="end each cell after this stage (select: compare settings on the "
                    "validation seeds without the eval seeds); rerun without it to finish")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
