@@ -44,7 +44,7 @@ import torch
 
 import haco_policy
 from haco_policy.haco.windows import TrainingWindows
-from haco_policy.train import open_datasets, resolve_config, train
+from haco_policy.train import TrainArgs, open_datasets, resolve_config, train
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_REFERENCE = "e518c5c"
@@ -126,7 +126,7 @@ def main() -> None:
     )
     p.add_argument("--dataset", required=True, help="a haco-bench dataset directory")
     p.add_argument("--policy", default="haco", help="a policy type of `haco-bench train`")
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--batch-size", type=int, help="default: haco-bench train's (or the recipe's)")
     p.add_argument("--steps", type=int, default=20, help="timed training steps per round")
     p.add_argument("--warm", type=int, default=3, help="steps of the run subtracted from it")
     p.add_argument("--rounds", type=int, default=2)
@@ -145,15 +145,19 @@ def main() -> None:
     settings, cell_steps = ({"config": args.config} if args.config else {}), None
     if args.recipe and args.config:
         raise SystemExit("train_rate: --config or --recipe (which brings its own config), not both")
+    if args.recipe and args.batch_size is not None:
+        raise SystemExit("train_rate: --batch-size or --recipe (which brings its own), not both")
     if args.recipe:  # here only: the reference tree may predate haco_bench.reproduce
         from haco_bench.reproduce import load_recipe
 
         section = load_recipe(args.recipe).policies.get(args.recipe_policy)
         if section is None:
             raise SystemExit(f"train_rate: {args.recipe} has no [policies.{args.recipe_policy}]")
-        args.policy, args.batch_size = section["policy"], section.get("batch_size", 32)
+        args.policy, args.batch_size = section["policy"], section.get("batch_size")
         settings = {k: section[k] for k in RECIPE_SETTINGS if k in section}
         cell_steps = section["steps"]
+    if args.batch_size is None:
+        args.batch_size = TrainArgs.batch_size
     torch.set_num_threads(args.threads)
     if not Path(args.dataset).is_dir():
         raise SystemExit(f"train_rate: no dataset directory {args.dataset}")
