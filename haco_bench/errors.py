@@ -26,6 +26,10 @@ class CorruptDataset(HacoError, ValueError):
     """A dataset on disk that is missing files, unreadable, or inconsistent with its meta."""
 
 
+class WorkerDied(HacoError, RuntimeError):
+    """A worker process of a parallel run ended without returning its result."""
+
+
 def one_line(err: BaseException, *, with_type: bool = False) -> str:
     """``err``'s message on one line (whitespace collapsed), optionally after its type name;
     the type name alone when the message is empty."""

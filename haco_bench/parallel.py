@@ -5,7 +5,8 @@
 ahead of the one awaited, so memory stays bounded whatever the number of jobs. Workers
 are spawned (no forked MuJoCo/OpenGL state), ignore Ctrl-C (the parent handles it), run
 single-threaded BLAS/OpenMP unless the caller set those variables, and exit on their own
-when the parent dies.
+when the parent dies. A worker that dies mid-job raises ``WorkerDied`` in the parent
+(``multiprocessing.Pool`` would wait for its result forever).
 """
 
 from __future__ import annotations
@@ -18,7 +19,11 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
+
+from haco_bench.errors import WorkerDied
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
@@ -81,17 +86,33 @@ def in_order(
 ) -> Iterator[Any]:
     """``fn(*job)`` of every job, computed by ``workers`` spawned processes, yielded in job
     order (``fn`` must be a picklable top-level function). ``env`` adds environment
-    variables for the workers (unless already set)."""
+    variables for the workers (unless already set). A worker that dies without a result
+    (a signal, the OOM killer, a crash in native code) raises ``WorkerDied``, never a hang;
+    the other workers are stopped, as they are when ``fn`` raises or the caller stops."""
     if not jobs:
         return
     with worker_environ(env):
-        pool = mp.get_context("spawn").Pool(
-            workers, initializer=_init_worker, initargs=(os.getpid(),)
-        )
+        pool = ProcessPoolExecutor(
+            workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+            initargs=(os.getpid(),),
+        )  # fmt: skip
+    finished = False
     try:
-        submit = lambda job: pool.apply_async(fn, job)  # noqa: E731
-        yield from ordered(submit, lambda r: r.get(), jobs, 2 * workers)
-        pool.close()
-        pool.join()
+        yield from ordered(lambda job: pool.submit(fn, *job), _result, jobs, 2 * workers)
+        finished = True
     finally:
-        pool.terminate()
+        if not finished:  # no wait for episodes nobody will read
+            for proc in list((pool._processes or {}).values()):  # no public API before 3.14
+                proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _result(future: Future) -> Any:
+    try:
+        return future.result()
+    except BrokenProcessPool as err:
+        raise WorkerDied(
+            "a worker process died without returning its result (killed by a signal or the "
+            "out-of-memory killer, or a crash in native code: see `dmesg`); what finished "
+            "before it is kept: rerun the same command to resume"
+        ) from err

@@ -18,7 +18,8 @@ PACKAGES = ("haco_bench", "haco_policy")
 
 # haco_bench groups by layer, bottom first (a group may import only lower layers).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "kernels", "paths", "parallel"),
+    ("errors", "kernels", "paths"),
+    ("parallel",),
     ("sim",),
     ("spaces",),
     ("sensing", "control", "data"),

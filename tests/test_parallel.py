@@ -1,0 +1,46 @@
+"""haco_bench.parallel.in_order: job order, a job's error, and a worker that dies mid-job."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+
+from haco_bench.errors import WorkerDied
+from haco_bench.parallel import in_order
+
+
+def square(x: int) -> tuple[int, int]:
+    return x, x * x
+
+
+def crash_on(x: int, bad: int) -> int:
+    if x == bad:
+        os.kill(os.getpid(), signal.SIGSEGV)  # as a crash in native code ends a worker
+    return x
+
+
+def fail_on(x: int, bad: int) -> int:
+    if x == bad:
+        raise ValueError(f"job {x} failed")
+    return x
+
+
+def test_results_come_in_job_order():
+    assert list(in_order(square, [(k,) for k in range(7)], workers=2)) == [
+        (k, k * k) for k in range(7)
+    ]
+
+
+def test_a_worker_that_dies_raises_instead_of_hanging():
+    got = []
+    with pytest.raises(WorkerDied, match="rerun the same command to resume"):
+        for x in in_order(crash_on, [(k, 3) for k in range(8)], workers=2):
+            got.append(x)
+    assert got == list(range(len(got))) and len(got) <= 3  # the jobs before it, in order
+
+
+def test_a_jobs_error_reaches_the_caller():
+    with pytest.raises(ValueError, match="job 2 failed"):
+        list(in_order(fail_on, [(k, 2) for k in range(6)], workers=2))
