@@ -18,6 +18,7 @@ from haco_bench.data import (
     CorruptDataset,
     DatasetWriter,
     build_features,
+    codec,
     load_dataset,
     step_frame,
 )
@@ -507,3 +508,17 @@ def test_layout_matches_lerobot_v3_reference(root, recording):
             assert all(c in eps.column_names for c in stats_cols)
         else:
             assert tok in eps.column_names, tok
+
+
+def test_threaded_png_decoding_keeps_order_and_errors():
+    rng = np.random.default_rng(0)
+    images = [
+        rng.integers(0, 256, (8, 8, 3), dtype=np.uint8) for _ in range(3 * codec.MIN_PER_THREAD + 5)
+    ]
+    blobs = [codec.encode_png(im) for im in images]
+    out = codec.decode_pngs(blobs)
+    assert len(out) == len(images) and all(
+        np.array_equal(a, b) for a, b in zip(out, images, strict=True)
+    )
+    with pytest.raises(OSError):
+        codec.decode_pngs([*blobs[:-1], b"not a png"])

@@ -9,13 +9,23 @@ holding PNG bytes.
 from __future__ import annotations
 
 import io
+import os
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 from PIL import Image
+
+# threads that decode one column's PNGs (Pillow's decoder releases the GIL): the CPUs this
+# process may run on, at most 8, and at least 32 images each
+DECODE_THREADS = min(
+    8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+)
+MIN_PER_THREAD = 32
+_decoders: ThreadPoolExecutor | None = None
 
 IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 VISUAL_DTYPES = ("image", "video")
@@ -49,6 +59,23 @@ def decode_png(data: bytes) -> np.ndarray:
     """(H, W, 3) uint8 array of PNG (or any Pillow-readable) bytes."""
     with Image.open(io.BytesIO(data)) as im:
         return np.asarray(im.convert("RGB"), dtype=np.uint8)
+
+
+def decode_pngs(blobs: Sequence[bytes]) -> list[np.ndarray]:
+    """``decode_png`` of each, in order, split over ``DECODE_THREADS`` threads."""
+    global _decoders
+    n = min(DECODE_THREADS, len(blobs) // MIN_PER_THREAD)
+    if n <= 1:
+        return [decode_png(b) for b in blobs]
+    if _decoders is None:
+        _decoders = ThreadPoolExecutor(DECODE_THREADS, thread_name_prefix="haco-png")
+    step = -(-len(blobs) // n)
+    parts = [blobs[i : i + step] for i in range(0, len(blobs), step)]
+    return [im for part in _decoders.map(_decode_all, parts) for im in part]
+
+
+def _decode_all(blobs: Sequence[bytes]) -> list[np.ndarray]:
+    return [decode_png(b) for b in blobs]
 
 
 def to_arrow(feature: dict[str, Any], values: np.ndarray | Sequence[np.ndarray]) -> pa.Array:

@@ -276,7 +276,7 @@ class Dataset:
         for key, ft in self.features.items():
             try:
                 if ft["dtype"] in codec.VISUAL_DTYPES:
-                    imgs = [codec.decode_png(b) for b in codec.images_from_arrow(rows.column(key))]
+                    imgs = codec.decode_pngs(codec.images_from_arrow(rows.column(key)))
                     arr = np.stack(imgs) if imgs else np.zeros((0, *ft["shape"]), np.uint8)
                 else:
                     arr = codec.from_arrow(ft, rows.column(key))

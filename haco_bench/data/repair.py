@@ -84,7 +84,7 @@ def _check_file(
         try:
             if ft["dtype"] in codec.VISUAL_DTYPES:
                 images = codec.images_from_arrow(table.column(key))
-                cols[key] = np.stack([codec.decode_png(b) for b in images])
+                cols[key] = np.stack(codec.decode_pngs(images))
             else:
                 cols[key] = codec.from_arrow(ft, table.column(key))
         except (pa.ArrowException, OSError, ValueError) as err:
