@@ -245,8 +245,8 @@ class Runner:
         if state["done"]:
             return state
         cdir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(state_path, state)
         if self.stop_after == "collect":
-            atomic_write_json(state_path, state)
             return state
         task = self.recipe.data[cell.data]["task"]
         ckpt = cdir / "train"
@@ -260,7 +260,6 @@ class Runner:
             atomic_write_json(state_path, state)
             return result
 
-        atomic_write_json(state_path, state)
         stage("train", lambda: self.train(cell, data, ckpt))
         if self.stop_after == "train":
             return state
