@@ -19,11 +19,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from PIL import Image
 
-# threads that decode one column's PNGs (Pillow's decoder releases the GIL): the CPUs this
-# process may run on, at most 8, and at least 32 images each
-DECODE_THREADS = min(
-    8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-)
+# threads that decode one column's PNGs (Pillow's decoder releases the GIL): as many as
+# evaluate's default workers, at least 32 images each
+DECODE_THREADS = min(os.cpu_count() or 1, 8)
 MIN_PER_THREAD = 32
 _decoders: ThreadPoolExecutor | None = None
 
