@@ -12,7 +12,6 @@ when the parent dies. A worker that dies mid-job raises ``WorkerDied`` in the pa
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import os
 import signal
 import threading
@@ -21,6 +20,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any
 
 from haco_bench.errors import WorkerDied
@@ -91,11 +91,10 @@ def in_order(
     the other workers are stopped, as they are when ``fn`` raises or the caller stops."""
     if not jobs:
         return
-    with worker_environ(env):
-        pool = ProcessPoolExecutor(
-            workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-            initargs=(os.getpid(),),
-        )  # fmt: skip
+    pool = ProcessPoolExecutor(
+        workers, mp_context=_WorkerContext(env), initializer=_init_worker,
+        initargs=(os.getpid(),),
+    )  # fmt: skip
     finished = False
     try:
         yield from ordered(lambda job: pool.submit(fn, *job), _result, jobs, 2 * workers)
@@ -105,6 +104,29 @@ def in_order(
             for proc in list((pool._processes or {}).values()):  # no public API before 3.14
                 proc.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+class _WorkerProcess(SpawnProcess):
+    """A spawned process whose environment is `worker_environ(env)` at its start."""
+
+    env: dict[str, str] | None = None
+
+    def start(self) -> None:
+        with worker_environ(self.env):
+            super().start()
+
+
+class _WorkerContext(SpawnContext):
+    """The spawn context, its processes started as `_WorkerProcess`: the executor starts
+    workers when jobs arrive, not when it is made, so the environment goes with each start."""
+
+    def __init__(self, env: dict[str, str] | None) -> None:
+        self.env = env
+
+    def Process(self, *args: Any, **kwargs: Any) -> _WorkerProcess:  # noqa: N802 (multiprocessing's name)
+        proc = _WorkerProcess(*args, **kwargs)
+        proc.env = self.env
+        return proc
 
 
 def _result(future: Future) -> Any:

@@ -1,4 +1,5 @@
-"""haco_bench.parallel.in_order: job order, a job's error, and a worker that dies mid-job."""
+"""haco_bench.parallel.in_order: job order, a job's error, a worker that dies mid-job, and the
+workers' environment."""
 
 from __future__ import annotations
 
@@ -44,3 +45,14 @@ def test_a_worker_that_dies_raises_instead_of_hanging():
 def test_a_jobs_error_reaches_the_caller():
     with pytest.raises(ValueError, match="job 2 failed"):
         list(in_order(fail_on, [(k, 2) for k in range(6)], workers=2))
+
+
+def environ(_: int) -> tuple[str | None, str | None]:
+    return os.environ.get("OMP_NUM_THREADS"), os.environ.get("HACO_TEST_VAR")
+
+
+def test_workers_start_with_single_threaded_libraries_and_the_extra_environment(monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    got = list(in_order(environ, [(k,) for k in range(5)], workers=2, env={"HACO_TEST_VAR": "x"}))
+    assert got == [("1", "x")] * 5
+    assert "HACO_TEST_VAR" not in os.environ and "OMP_NUM_THREADS" not in os.environ
