@@ -21,8 +21,10 @@ dataset). Per cell, in ``WORKDIR/cells/POLICY__DATA/``:
 
 ``cell.json`` records the cell's inputs (its recipe sections, the dataset's metadata hash,
 the code's hash) and each stage's wall time, written atomically after every stage. A
-done cell whose inputs are unchanged is skipped; one whose inputs changed is set aside to
-``cells/POLICY__DATA.old-N`` (nothing is deleted) and redone. Every stage resumes after a
+done cell whose inputs are unchanged is skipped. When they changed, what the first changed
+stage and the ones after it made goes to ``cells/POLICY__DATA.old-N`` (nothing is deleted)
+and is redone: another ``[select]`` or ``[evaluate]`` keeps the training, anything else
+(data, policy, code, the ``[select] steps`` the training keeps) redoes the cell. Every stage resumes after a
 kill, so rerunning the command finishes what was left. ``stop_after`` (``collect``,
 ``train`` or ``select``) ends every cell after that stage, undone: a setting can be
 compared on the validation seeds without spending the eval seeds, and the same command
@@ -180,6 +182,20 @@ def _is_string_statement(node: ast.stmt) -> bool:
     )
 
 
+def first_changed(old: dict[str, Any], new: dict[str, Any]) -> str | None:
+    """The first stage whose inputs differ between two cells' inputs: ``train`` (the data,
+    the policy, the dataset, the code, or the training steps selection picks from),
+    ``select``, ``evaluate``, or None."""
+    steps = lambda i: i["select"].get("steps")  # noqa: E731  (kept by the training)
+    keys = ("data", "policy", "dataset", "code")
+    if any(old.get(k) != new.get(k) for k in keys) or steps(old) != steps(new):
+        return "train"
+    for stage in ("select", "evaluate"):
+        if old.get(stage) != new.get(stage):
+            return stage
+    return None if old == new else "train"
+
+
 class Runner:
     def __init__(
         self,
@@ -252,6 +268,33 @@ class Runner:
             "evaluate": r.evaluate, "dataset": content_hash(data), "code": self.code,
         }  # fmt: skip
 
+    def set_aside(self, cell: Cell, state: dict[str, Any], redo: str) -> dict[str, Any] | None:
+        """Move what a cell made from stage ``redo`` on to ``cells/POLICY__DATA.old-N/``
+        (nothing is deleted): the whole cell when its training changed, else its
+        selection and evaluation files (and its result). Returns the state to go on from."""
+        cdir = self.workdir / "cells" / cell.dirname
+        k = 1
+        while (aside := cdir.with_name(f"{cdir.name}.old-{k}")).exists():
+            k += 1
+        result = self.workdir / "results" / f"{cell.dirname}.json"
+        if redo == "train":
+            shutil.move(str(cdir), str(aside))
+            kept, state = "the old cell", None
+        else:
+            aside.mkdir(parents=True)
+            shutil.copy2(cdir / "cell.json", aside / "cell.json")
+            for name in ("select", "eval.json") if redo == "select" else ("eval.json",):
+                if (cdir / name).exists():
+                    shutil.move(str(cdir / name), str(aside / name))
+            stages = STAGES[: STAGES.index(redo)]
+            state = state | {"stages": {s: v for s, v in state["stages"].items() if s in stages},
+                             "done": False}  # fmt: skip
+            kept = f"its training kept, the old {redo} files"
+        if result.exists():
+            shutil.move(str(result), str(aside / "result.json"))
+        print(f"reproduce: {cell.name}: {redo} inputs changed, redone from {redo}; {kept} at {aside}", file=sys.stderr)  # fmt: skip
+        return state
+
     def run_cell(self, cell: Cell) -> dict[str, Any]:
         cdir = self.workdir / "cells" / cell.dirname
         state_path = cdir / "cell.json"
@@ -260,13 +303,11 @@ class Runner:
         collect_s = time.perf_counter() - t0
         inputs = self.inputs(cell, data)
         state = json.loads(state_path.read_text()) if state_path.exists() else None
-        if state is not None and state["inputs"] != inputs:
-            k = 1
-            while (aside := cdir.with_name(f"{cdir.name}.old-{k}")).exists():
-                k += 1
-            shutil.move(str(cdir), str(aside))
-            print(f"reproduce: {cell.name}: inputs changed, old cell kept at {aside}", file=sys.stderr)  # fmt: skip
-            state = None
+        redo = None if state is None else first_changed(state["inputs"], inputs)
+        if redo is not None:
+            state = self.set_aside(cell, state, redo)
+        if state is not None:
+            state["inputs"] = inputs
         if state is None:
             state = {"cell": cell.name, "inputs": inputs, "stages": {}, "done": False}
         state["stages"].setdefault("collect", {"wall_s": round(collect_s, 1)})

@@ -70,10 +70,14 @@ def test_a_tiny_recipe_runs_every_stage_and_skips_when_unchanged(tmp_path, capsy
     assert main(["reproduce", str(path), "--workdir", str(wd), "--no-progress"]) == 0
     assert (wd / "cells" / "haco__cap" / "cell.json").read_bytes() == before  # skipped
     assert "done" in capsys.readouterr().err
-    # another evaluation setting: the old cell is set aside, not deleted, and redone
+    # another evaluation setting: the old evaluation is set aside, not deleted, and redone
     _recipe(tmp_path, RECIPE.replace("[evaluate]\nepisodes = 1", "[evaluate]\nepisodes = 2"))
     assert main(["reproduce", str(path), "--workdir", str(wd), "--no-progress"]) == 0
-    assert (wd / "cells" / "haco__cap.old-1" / "cell.json").read_bytes() == before
+    aside = wd / "cells" / "haco__cap.old-1"
+    assert (aside / "cell.json").read_bytes() == before
+    old = load_result(aside / "result.json")["tasks"]["HACo/UnscrewCap-v0"]
+    assert len(old["episodes"]) == 1  # the result of the first evaluation setting
+    assert (aside / "eval.json").exists() and not (aside / "select").exists()
     assert (
         len(
             load_result(wd / "results" / "haco__cap.json")["tasks"]["HACo/UnscrewCap-v0"][
@@ -219,3 +223,31 @@ def test_the_code_hash_reads_task_specs_by_content(tmp_path):
     b.write_text("# a note\n[wall]\nradius_mm = [ 30, 36 ]  # range\n")
     c.write_text("[wall]\nradius_mm = [30, 37]\n")
     assert rp.source_digest(a) == rp.source_digest(b) != rp.source_digest(c)
+
+
+def test_a_changed_stage_redoes_that_stage_and_the_ones_after_it(tmp_path, monkeypatch):
+    wd, path = tmp_path / "wd", _recipe(tmp_path)
+    calls = []
+    for name in ("train", "run_eval"):
+        real = getattr(rp.Runner, name)
+        monkeypatch.setattr(
+            rp.Runner,
+            name,
+            lambda self, *a, _r=real, _n=name, **k: calls.append(_n) or _r(self, *a, **k),
+        )
+    rp.reproduce(path, workdir=wd, progress=False)
+    assert calls == ["train", "run_eval", "run_eval", "run_eval"]
+    trained = _state(wd)["stages"]["train"]
+    calls.clear()  # one selection candidate fewer: selection and evaluation again, not training
+    _recipe(tmp_path, RECIPE.replace(", {noise_scale = 0.5}]", "]"))
+    rp.reproduce(path, workdir=wd, progress=False)
+    assert calls == ["run_eval", "run_eval"]
+    assert _state(wd)["stages"]["train"] == trained and _state(wd)["done"]
+    assert len(_state(wd)["stages"]["select"]["result"]["successes"]) == 1
+    assert (wd / "cells" / "haco__cap.old-1" / "select" / "1.json").exists()
+    calls.clear()  # another training setting: the whole cell again
+    _recipe(tmp_path, RECIPE.replace("steps = 2\n", "steps = 3\n"))
+    rp.reproduce(path, workdir=wd, progress=False)
+    assert calls == ["train", "run_eval", "run_eval", "run_eval"]
+    assert (wd / "cells" / "haco__cap.old-2" / "train").is_dir()
+    assert rp.first_changed(_state(wd)["inputs"], _state(wd)["inputs"]) is None
