@@ -306,10 +306,10 @@ class Runner:
         redo = None if state is None else first_changed(state["inputs"], inputs)
         if redo is not None:
             state = self.set_aside(cell, state, redo)
-        if state is not None:
-            state["inputs"] = inputs
         if state is None:
             state = {"cell": cell.name, "inputs": inputs, "stages": {}, "done": False}
+        else:
+            state["inputs"] = inputs
         state["stages"].setdefault("collect", {"wall_s": round(collect_s, 1)})
         if state["done"]:
             return state
