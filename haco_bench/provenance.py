@@ -1,5 +1,6 @@
 """What made a result: code version, package versions, machine, date (collect and evaluate).
 
+``sources_sha256`` hashes source files by what of them can change a result.
 ``cpu_model()``, ``versions()`` and ``kernels.state()`` (the CPU kernels the numeric
 libraries were held to) are facts of the running process; ``git()`` reads the
 checkout haco_bench is imported from (nulls when it is installed from a wheel).
@@ -7,11 +8,16 @@ checkout haco_bench is imported from (nulls when it is installed from a wheel).
 
 from __future__ import annotations
 
+import ast
 import datetime
+import hashlib
 import importlib.metadata
+import json
 import os
 import platform
 import subprocess
+import tomllib
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -84,3 +90,38 @@ def base(tool: str, command: list[str]) -> dict[str, Any]:
         "date": utc_now(),
         "command": list(command),
     }
+
+
+def sources_sha256(files: Iterable[tuple[str, Path]]) -> str:
+    """sha256 over (name, file) pairs, each file as `source_digest`: the code's identity for
+    reproduce's cells and the leaderboard's rows, blind to comments, docstrings, layout."""
+    h = hashlib.sha256()
+    for name, f in files:
+        h.update(name.encode() + b"\0" + source_digest(f))
+    return "sha256:" + h.hexdigest()
+
+
+def source_digest(path: Path) -> bytes:
+    """What of a source file can change a result: a module's syntax tree without its
+    string statements (docstrings; comments and layout are not in the tree), a TOML
+    file's parsed content. The tree's form follows the Python version, so another
+    interpreter makes other hashes."""
+    text = path.read_bytes()
+    if path.suffix == ".toml":
+        return json.dumps(tomllib.loads(text.decode()), sort_keys=True, default=str).encode()
+    tree = ast.parse(text, filename=str(path))
+    for node in ast.walk(tree):
+        for field in ("body", "orelse", "finalbody"):
+            body = getattr(node, field, None)
+            if isinstance(body, list) and body and isinstance(body[0], ast.stmt):
+                kept = [s for s in body if not _is_string_statement(s)]
+                setattr(node, field, kept or [ast.Pass()])
+    return ast.dump(tree).encode()
+
+
+def _is_string_statement(node: ast.stmt) -> bool:
+    return (
+        isinstance(node, ast.Expr)
+        and isinstance(node.value, ast.Constant)
+        and isinstance(node.value.value, str)
+    )

@@ -33,9 +33,7 @@ without it finishes the cells.
 
 from __future__ import annotations
 
-import ast
 import dataclasses
-import hashlib
 import importlib.util
 import json
 import shutil
@@ -53,6 +51,7 @@ from haco_bench.errors import HacoError, one_line
 from haco_bench.eval import leaderboard
 from haco_bench.eval.runner import evaluate
 from haco_bench.policies import KEPT_DIR, TRAIN_ARGS, TRAIN_RUN, entry_point
+from haco_bench.provenance import sources_sha256
 from haco_bench.registration import env_id, resolve_task
 from haco_bench.tasks.spec import VALIDATION_SEED_START
 
@@ -144,41 +143,16 @@ def load_recipe(path: str | Path) -> Recipe:
 
 def code_hash() -> str:
     """sha256 over the Python sources of haco_bench and haco_policy and the task specs,
-    each as `source_digest`: editing a comment, a docstring or the layout leaves it as is."""
+    each as `provenance.source_digest`: editing a comment, a docstring or the layout leaves
+    it as is."""
     roots = [Path(haco_bench.__file__).parent]
     policy = importlib.util.find_spec("haco_policy")
     if policy is not None and policy.origin:
         roots.append(Path(policy.origin).parent)
-    h = hashlib.sha256()
-    for root in roots:
-        for f in sorted(root.rglob("*.py")) + sorted(root.rglob("*.toml")):
-            h.update(f.relative_to(root.parent).as_posix().encode() + b"\0" + source_digest(f))
-    return "sha256:" + h.hexdigest()
-
-
-def source_digest(path: Path) -> bytes:
-    """What of a source file can change a result: a module's syntax tree without its
-    string statements (docstrings; comments and layout are not in the tree), a TOML
-    file's parsed content. The tree's form follows the Python version, so another
-    interpreter makes other hashes (cells then rerun)."""
-    text = path.read_bytes()
-    if path.suffix == ".toml":
-        return json.dumps(tomllib.loads(text.decode()), sort_keys=True, default=str).encode()
-    tree = ast.parse(text, filename=str(path))
-    for node in ast.walk(tree):
-        for field in ("body", "orelse", "finalbody"):
-            body = getattr(node, field, None)
-            if isinstance(body, list) and body and isinstance(body[0], ast.stmt):
-                kept = [s for s in body if not _is_string_statement(s)]
-                setattr(node, field, kept or [ast.Pass()])
-    return ast.dump(tree).encode()
-
-
-def _is_string_statement(node: ast.stmt) -> bool:
-    return (
-        isinstance(node, ast.Expr)
-        and isinstance(node.value, ast.Constant)
-        and isinstance(node.value.value, str)
+    return sources_sha256(
+        (f.relative_to(r.parent).as_posix(), f)
+        for r in roots
+        for f in sorted(r.rglob("*.py")) + sorted(r.rglob("*.toml"))
     )
 
 

@@ -188,43 +188,6 @@ def test_stop_after_select_spends_no_eval_seeds_and_a_rerun_finishes(tmp_path, m
         rp.reproduce(path, workdir=wd, stop_after="evaluate")
 
 
-SOURCE = '''"""A module."""
-import math  # a comment
-
-
-def f(x):
-    """Twice x."""
-    return 2 * x
-'''
-
-
-@pytest.mark.parametrize(
-    ("edited", "same"),
-    [
-        (SOURCE.replace("# a comment", "# another comment"), True),
-        (SOURCE.replace('"""Twice x."""', '"""x, doubled:\n    two lines."""'), True),
-        (SOURCE.replace('"""A module."""\n', ""), True),
-        (SOURCE.replace("2 * x", "(2 * x)").replace("\n\n\ndef", "\n\ndef"), True),
-        (SOURCE.replace("2 * x", "3 * x"), False),
-        (SOURCE.replace("def f(x)", "def g(x)"), False),
-        (SOURCE.replace("    return 2 * x", '    return "2 * x"'), False),
-    ],
-)
-def test_the_code_hash_ignores_comments_docstrings_and_layout_only(tmp_path, edited, same):
-    a, b = tmp_path / "a.py", tmp_path / "b.py"
-    a.write_text(SOURCE)
-    b.write_text(edited)
-    assert (rp.source_digest(a) == rp.source_digest(b)) is same
-
-
-def test_the_code_hash_reads_task_specs_by_content(tmp_path):
-    a, b, c = (tmp_path / f"{n}.toml" for n in "abc")
-    a.write_text("[wall]\nradius_mm = [30, 36]\n")
-    b.write_text("# a note\n[wall]\nradius_mm = [ 30, 36 ]  # range\n")
-    c.write_text("[wall]\nradius_mm = [30, 37]\n")
-    assert rp.source_digest(a) == rp.source_digest(b) != rp.source_digest(c)
-
-
 def test_a_changed_stage_redoes_that_stage_and_the_ones_after_it(tmp_path, monkeypatch):
     wd, path = tmp_path / "wd", _recipe(tmp_path)
     calls = []

@@ -147,13 +147,11 @@ def code_files(task: str) -> list[Path]:
 
 
 def code_sha256(task: str) -> str:
-    """sha256 over `code_files` (each file's package-relative path and bytes): a result made
-    on other task code is marked stale (``‡``) on the leaderboard, like one on another spec."""
+    """`provenance.sources_sha256` over `code_files` (package-relative names): a result
+    made on other task code is marked stale (``‡``) on the leaderboard, like one on another
+    spec; an edited comment, docstring or layout leaves it current."""
     pkg = Path(haco_bench.__file__).parent
-    h = hashlib.sha256()
-    for f in code_files(task):
-        h.update(f.relative_to(pkg).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
-    return "sha256:" + h.hexdigest()
+    return _provenance.sources_sha256((f.relative_to(pkg).as_posix(), f) for f in code_files(task))
 
 
 def policy_name(policy: str, remote: Mapping[str, Any] | None = None) -> str:

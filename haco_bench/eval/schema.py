@@ -27,7 +27,8 @@ Version 1. Top level::
 A task::
 
     spec_sha256        sha256 of the task's TOML spec the episodes ran on
-    code_sha256        sha256 of the task's code and physics (task module, its plan,
+    code_sha256        sha256 of the task's code and physics, as syntax trees without
+                       docstrings (`haco_bench.provenance.sources_sha256`; task module, its plan,
                        tasks/base.py, sim/, control/, sensing/, envs/;
                        `haco_bench.eval.runner.code_files`); absent
                        in results made before it, which the leaderboard marks stale
