@@ -199,13 +199,20 @@ class Runner:
         )  # fmt: skip
         return out
 
-    def train(self, cell: Cell, data: Path, out: Path) -> None:
+    def train(self, cell: Cell, data: Path, out: Path) -> dict[str, Any]:
+        """Train (or resume) the cell's run; returns the run's last step, smoothed loss and
+        the seconds its optimizer steps took over every run of it (``steps_wall_s``: a
+        stage resumed after a kill times only its last run, the checkpoint all of them)."""
         p = self.recipe.policies[cell.policy]
         keep = tuple(self.recipe.select["steps"] or ())
         args = entry_point(TRAIN_ARGS)(dataset=str(data), out=str(out), progress=self.progress,
                                   resume=(out / "train_state.pt").exists(), keep_steps=keep,
                                   **p)  # fmt: skip
         entry_point(TRAIN_RUN)(args)
+        extra = json.loads((out / "config.json").read_text()).get("extra", {})
+        wall = extra.get("wall_s")
+        return {"step": extra.get("step"), "loss": extra.get("loss"),
+                "steps_wall_s": round(wall, 3) if wall is not None else None}  # fmt: skip
 
     def run_eval(self, ckpt: Path, task: str, episodes: int, seed: int | None, out: Path,
                  inference: dict, name: str, max_steps: int | None) -> dict:  # fmt: skip

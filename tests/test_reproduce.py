@@ -57,6 +57,8 @@ def test_a_tiny_recipe_runs_every_stage_and_skips_when_unchanged(tmp_path, capsy
     st = _state(wd)
     assert st["done"] and set(st["stages"]) == set(rp.STAGES)
     assert all(st["stages"][s]["wall_s"] >= 0 for s in rp.STAGES)
+    trained = st["stages"]["train"]["result"]  # read from the run's checkpoint
+    assert trained["step"] == 2 and 0 < trained["steps_wall_s"] <= st["stages"]["train"]["wall_s"]
     assert len(st["stages"]["select"]["result"]["successes"]) == 2
     final = load_result(wd / "results" / "haco__cap.json")
     assert final["tasks"]["HACo/UnscrewCap-v0"]["seeds"][0] == 1_000_000  # eval seeds, once
