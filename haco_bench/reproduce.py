@@ -50,7 +50,7 @@ from haco_bench.data.layout import atomic_write_json, content_hash
 from haco_bench.errors import HacoError, one_line
 from haco_bench.eval import leaderboard
 from haco_bench.eval.runner import evaluate
-from haco_bench.policies import KEPT_DIR, TRAIN_ARGS, TRAIN_RUN, entry_point
+from haco_bench.policies import KEPT_DIR, TRAIN_ARGS, TRAIN_RUN, checkpoint_config, entry_point
 from haco_bench.provenance import sources_sha256
 from haco_bench.registration import env_id, resolve_task
 from haco_bench.tasks.spec import VALIDATION_SEED_START
@@ -209,7 +209,7 @@ class Runner:
                                   resume=(out / "train_state.pt").exists(), keep_steps=keep,
                                   **p)  # fmt: skip
         entry_point(TRAIN_RUN)(args)
-        extra = json.loads((out / "config.json").read_text()).get("extra", {})
+        extra = checkpoint_config(out).get("extra", {})
         wall = extra.get("wall_s")
         return {"step": extra.get("step"), "loss": extra.get("loss"),
                 "steps_wall_s": round(wall, 3) if wall is not None else None}  # fmt: skip
