@@ -58,7 +58,7 @@ from haco_bench.tasks.spec import VALIDATION_SEED_START
 DATA_KEYS = {"task", "episodes", "images", "image_size", "seed_start", "noise", "max_steps",
              "keep_failures"}  # fmt: skip
 TRAIN_KEYS = {"policy", "steps", "batch_size", "lr", "weight_decay", "warmup", "grad_clip",
-              "seed", "ema", "checkpoint_every", "config", "decision_weight", "image_shift"}  # fmt: skip
+              "seed", "ema", "checkpoint_every", "config", "decision_weight"}  # fmt: skip
 STAGES = ("collect", "train", "select", "evaluate")
 
 

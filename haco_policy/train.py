@@ -74,10 +74,8 @@ STATE_FILE = "train_state.pt"
 # the settings a resume checks against the saved run's (override=True lets them change)
 SEGMENT_SETTINGS = (
     "steps", "batch_size", "lr", "weight_decay", "warmup", "grad_clip", "seed", "ema",
-    "decision_weight", "new_lr_scale", "image_shift",
+    "decision_weight", "new_lr_scale",
 )  # fmt: skip
-# what a segment recorded before the setting existed meant (older runs resume unchanged)
-SEGMENT_DEFAULTS = {"image_shift": 0}
 
 
 class TrainError(HacoError, ValueError):
@@ -142,15 +140,8 @@ class TrainArgs:
     """draw windows where the operator changes its hand targets K times as often"""
     new_lr_scale: float = dataclasses.field(default=1.0, metadata={"metavar": "K"})
     """with --init and --config: K times the learning rate for the weights --config adds"""
-    image_shift: int = dataclasses.field(default=0, metadata={"metavar": "PX"})
-    """shift each camera view of a training window by up to PX whole pixels, at random
-    (random-shift augmentation, DrQ); 0: none"""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.image_shift, int) or isinstance(self.image_shift, bool) or self.image_shift < 0:  # fmt: skip
-            raise TrainError(
-                f"image_shift must be an integer >= 0 (pixels), got {self.image_shift!r}"
-            )
         for name in ("steps", "batch_size", "checkpoint_every"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
@@ -249,7 +240,7 @@ def run_training(args: TrainArgs) -> Path:
             group["lr"] = a.lr * group["lr_scale"] * lr_factor(step, a.steps, warmup_steps)
         if hasattr(model, "set_progress"):  # schedules inside a model (ViTacFormer's forcing)
             model.set_progress(step / a.steps)
-        batch = run.windows.sample(a.batch_size, run.rng, run.device, a.image_shift)
+        batch = run.windows.sample(a.batch_size, run.rng, run.device)
         loss, logs = model(batch, generator=run.gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -443,7 +434,6 @@ def prepare(args: TrainArgs) -> Run:
         "seed": args.seed, "ema": args.ema, "dataset": dataset_roots(ds), "frames": len(windows),
         "decision_weight": args.decision_weight,
         "decision_share": round(windows.decision_share, 4), "new_lr_scale": args.new_lr_scale,
-        "image_shift": args.image_shift,
         "init": str(args.init) if args.init is not None else None, "segments": segments,
     }  # fmt: skip
     if saved is not None and saved.get("init") is not None:
@@ -485,7 +475,7 @@ def resume_segments(
         # the earlier settings are unknown: the saved generators go on
         return [{"start": 0, "end": done}, {"start": done, "end": done, **new}], set()
     last = segments[-1]
-    changed = [n for n in SEGMENT_SETTINGS if not _same_setting(_setting(last, n), new[n])]
+    changed = [n for n in SEGMENT_SETTINGS if not _same_setting(last.get(n), new[n])]
     if changed[:1] == ["steps"] and schedule_agrees(
         done, int(last["steps"]), int(new["steps"]), float(last["warmup"]), progress
     ):
@@ -499,8 +489,7 @@ def resume_segments(
             "learning rate of the steps already trained)"
         )
         listed = "; ".join(
-            f"{n} {_setting(last, n)}, not {new[n]}{cosine if n == 'steps' else ''}"
-            for n in changed
+            f"{n} {last.get(n)}, not {new[n]}{cosine if n == 'steps' else ''}" for n in changed
         )
         raise TrainError(
             f"resume: {state_path} was trained with {listed}; pass --override to continue with the new settings as a new segment"
@@ -514,18 +503,10 @@ def legacy_segments(state_path: Path, done: int) -> list[dict[str, Any]]:
     try:
         meta = json.loads((state_path.parent / checkpoint.CONFIG_FILE).read_text())
         record = meta["extra"]["train"]
-        settings = {name: _setting(record, name, strict=True) for name in SEGMENT_SETTINGS}
+        settings = {name: record[name] for name in SEGMENT_SETTINGS}
     except (OSError, ValueError, KeyError, TypeError):
         return []
     return [{"start": 0, "end": done, **settings}]
-
-
-def _setting(segment: Mapping[str, Any], name: str, strict: bool = False) -> Any:
-    """``segment``'s value of setting ``name``, or what its absence meant
-    (``SEGMENT_DEFAULTS``); with ``strict`` a KeyError for another missing setting."""
-    if name in segment or name not in SEGMENT_DEFAULTS:
-        return segment[name] if strict else segment.get(name)
-    return SEGMENT_DEFAULTS[name]
 
 
 def _same_setting(saved: Any, new: Any) -> bool:

@@ -16,7 +16,7 @@ from haco_bench.collect import collect
 from haco_bench.data import load_dataset
 from haco_policy import PolicyLoadError, load_policy
 from haco_policy.haco import HacoPolicy, load, read_config
-from haco_policy.haco.windows import TrainingWindows, decision_windows, shift_views
+from haco_policy.haco.windows import TrainingWindows, decision_windows
 from haco_policy.train import TrainError, train
 from tests.frames import frame_obs
 
@@ -302,57 +302,6 @@ def test_decision_weight_oversamples_decision_windows(dataset):
     assert weighted.decision[frames].mean() == pytest.approx(want, abs=0.03)
     with pytest.raises(ValueError, match="decision_weight must be >= 1"):
         TrainingWindows(dataset, cfg, decision_weight=0.5)
-
-
-def test_shift_views_moves_each_view_and_repeats_the_edge():
-    rng = np.random.default_rng(0)
-    images = rng.integers(0, 256, (2, 3, 8, 8, 3), dtype=np.uint8)
-    shifts = np.array([[[1, 2], [0, 0], [-2, 1]], [[3, -3], [0, -1], [-1, 0]]])
-    got = shift_views(images, shifts)
-    assert got.shape == images.shape and got.dtype == np.uint8
-    for b in range(2):
-        for v in range(3):
-            dy, dx = shifts[b, v]
-            padded = np.pad(images[b, v], ((4, 4), (4, 4), (0, 0)), mode="edge")
-            assert np.array_equal(got[b, v], padded[4 - dy : 12 - dy, 4 - dx : 12 - dx])
-    assert np.array_equal(got[0, 1], images[0, 1])
-    assert np.array_equal(got[0, 0, 1:, 2:], images[0, 0, :-1, :-2])  # content moved down/right
-
-
-def test_image_shift_draws_after_the_windows_and_only_when_asked(dataset, tmp_path):
-    """Shift 0 leaves the sampler's stream and the batch as they were; a shift K gives the
-    same windows with each view moved by at most K pixels; it is a segment setting."""
-    from haco_policy.haco.config import HacoConfig
-
-    cfg = HacoConfig.from_dict(TINY)
-    windows = TrainingWindows(dataset, cfg)
-    a = windows.sample(8, np.random.default_rng(5))
-    b = windows.sample(8, np.random.default_rng(5), image_shift=0)
-    c = windows.sample(8, np.random.default_rng(5), image_shift=2)
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    assert all(torch.equal(a[k], c[k]) for k in a if k != "images")
-    assert not torch.equal(a["images"], c["images"])
-    frames = np.random.default_rng(5).integers(0, len(windows), 8)
-    shifts = np.random.default_rng(5)
-    shifts.integers(0, len(windows), 8)
-    want = shift_views(windows.images[frames], shifts.integers(-2, 3, (8, len(cfg.views), 2)))
-    assert np.array_equal(c["images"].numpy(), want)
-    kw = dict(config=TINY, steps=2, batch_size=4, progress=False)
-    out = train(dataset, tmp_path / "shift", image_shift=2, **kw)
-    record = json.loads((out / "config.json").read_text())["extra"]["train"]
-    assert record["image_shift"] == 2 and record["segments"][0]["image_shift"] == 2
-    with pytest.raises(TrainError, match="resume: .* image_shift 2, not 0"):
-        train(dataset, out, resume=True, **{**kw, "steps": 3})
-    with pytest.raises(TrainError, match="image_shift must be an integer >= 0"):
-        train(dataset, tmp_path / "bad", image_shift=-1, **kw)
-    # a state saved before the setting existed resumes as an unshifted run
-    old = train(dataset, tmp_path / "old", **kw)
-    state = torch.load(old / "train_state.pt", weights_only=True)
-    for segment in state["segments"]:
-        del segment["image_shift"]
-    torch.save(state, old / "train_state.pt")
-    train(dataset, old, resume=True, **{**kw, "steps": 3})
-    assert json.loads((old / "config.json").read_text())["extra"]["step"] == 3
 
 
 def test_init_starts_from_the_checkpoint_weights(run, dataset, tmp_path):

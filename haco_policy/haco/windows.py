@@ -28,11 +28,6 @@ the operator's nominal hand targets (``action.nominal``), i.e. a grasp, a releas
 regrasp. Such switches are rare (in UnscrewCap the right hand keeps one pose through
 every press-and-turn cycle and changes it only to lift the cap off, once per episode),
 yet every episode's outcome turns on them.
-
-``sample(..., image_shift=K)`` shifts each view of each window by its own random whole-pixel
-offset in [-K, K] along both axes, the border pixels repeated (the random-shift
-augmentation of DrQ, Kostrikov et al. 2020; Yarats et al. 2021), so the encoder cannot key
-on a view's exact pixel positions. K = 0 draws nothing: the sampler's stream is unchanged.
 """
 
 from __future__ import annotations
@@ -178,11 +173,9 @@ class TrainingWindows:
         frames: np.ndarray,
         device: str | torch.device = "cpu",
         offsets: np.ndarray | None = None,
-        shifts: np.ndarray | None = None,
     ) -> dict[str, torch.Tensor]:
         """The windows starting at ``frames`` (B,) as model inputs + ``target``/``valid``
-        (and the extras the config asks for; ``offsets`` (B,) for ``later_offsets``;
-        ``shifts`` (B, V, 2) pixel offsets of the views, `shift_views`)."""
+        (and the extras the config asks for; ``offsets`` (B,) for ``later_offsets``)."""
         steps = frames[:, None] + np.arange(self.config.horizon)
         end = self.end[frames][:, None]
         valid = steps < end
@@ -191,8 +184,6 @@ class TrainingWindows:
         out["instruction"] = self.instruction[frames]
         if self.images is not None:
             out["images"] = self.images[frames]
-            if shifts is not None:
-                out["images"] = shift_views(out["images"], shifts)
         out["target"], out["valid"] = self.target[steps], valid
         if self.ref is not None:
             out["target"][..., ARM_POS] -= self.ref[frames][:, None]
@@ -209,15 +200,10 @@ class TrainingWindows:
         return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device) for k, v in out.items()}
 
     def sample(
-        self,
-        batch_size: int,
-        rng: np.random.Generator,
-        device: str | torch.device = "cpu",
-        image_shift: int = 0,
+        self, batch_size: int, rng: np.random.Generator, device: str | torch.device = "cpu"
     ) -> dict[str, torch.Tensor]:
         """A batch of windows at frames drawn from every episode: uniformly, or with the
-        decision windows ``decision_weight`` times as likely; with ``image_shift`` K > 0
-        each view shifted by offsets drawn from U{-K..K}."""
+        decision windows ``decision_weight`` times as likely."""
         if self._cdf is None:
             frames = rng.integers(0, self.frames, batch_size)
         else:
@@ -225,24 +211,7 @@ class TrainingWindows:
             frames = np.minimum(frames, self.frames - 1)
         later = getattr(self.config, "later_offsets", 0)
         offsets = rng.integers(0, later, batch_size) if later else None
-        shifts = None
-        if image_shift and self.images is not None:
-            views = self.images.shape[1]
-            shifts = rng.integers(-image_shift, image_shift + 1, (batch_size, views, 2))
-        return self.batch(frames, device, offsets, shifts)
-
-
-def shift_views(images: np.ndarray, shifts: np.ndarray) -> np.ndarray:
-    """``images`` (B, V, S, S, C) with view (b, v) moved by ``shifts[b, v]`` = (dy, dx) whole
-    pixels (content moves down/right for positive offsets), the edge rows and columns
-    repeated into the space it leaves; one gather."""
-    size = images.shape[2]
-    grid = np.arange(size)
-    rows = np.clip(grid - shifts[..., 0, None], 0, size - 1)  # (B, V, S)
-    cols = np.clip(grid - shifts[..., 1, None], 0, size - 1)
-    b = np.arange(images.shape[0])[:, None, None, None]
-    v = np.arange(images.shape[1])[None, :, None, None]
-    return images[b, v, rows[..., :, None], cols[..., None, :]]
+        return self.batch(frames, device, offsets)
 
 
 def offset_moments(
