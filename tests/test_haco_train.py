@@ -97,8 +97,14 @@ def test_act_joins_chunks_through_the_committed_prefix(run, dataset):
     first = policy._chunk(obs, None)[1]
     torch.manual_seed(0)
     policy.reset()
-    actions = [policy.act(frame_obs(dataset, t)) for t in range(16)]
+    assert policy.last_plan is None
+    actions, plans = [], []
+    for t in range(16):
+        actions.append(policy.act(frame_obs(dataset, t)))
+        plans.append(policy.last_plan)
     assert all(a.shape == (62,) and a.dtype == np.float32 for a in actions)
+    assert np.array_equal(plans[0], first) and all(p is plans[0] for p in plans[:8])
+    assert plans[8] is not plans[0] and np.array_equal(plans[8][:4], first[8:12])  # replanned
     assert np.array_equal(np.stack(actions[:8]), first[:8])
     assert np.array_equal(np.stack(actions[8:12]), first[8:12])  # the committed prefix
     assert not np.array_equal(np.stack(actions[12:16]), first[12:16])  # replanned

@@ -36,3 +36,11 @@ def test_expert_trace_has_threaded_presses_one_free_sweep_and_one_lift():
     lifts = out["lifts"]  # the scissor lift, after the release (a pad may lose touch briefly)
     assert lifts and all(not lift["threaded"] and lift["steps"][0] > release for lift in lifts)
     assert all(lift["lowest_pad_mm"] < 5.0 and lift["max_off_mm"] < 5.0 for lift in lifts)
+
+
+def test_lift_step_is_the_first_scissor_spread_of_a_chunk():
+    chunk = np.zeros((40, 62), np.float32)
+    assert trace_tool.lift_step(chunk) is None
+    chunk[17:, trace_tool.AA_INDEX] = -0.3  # the index finger spreads from step 17 on
+    chunk[5, trace_tool.AA_MIDDLE] = -0.3  # the middle finger alone is no spread
+    assert trace_tool.lift_step(chunk) == 17

@@ -22,6 +22,11 @@ closes with the pads at the cap's origin height, on its axis.
 
     python benchmarks/trace_unscrew_cap.py --policy assets/policies/haco-unscrew-cap --seed 500000
     python benchmarks/trace_unscrew_cap.py --policy expert --seed 500000 --every 0
+
+``--plans K`` (a HACo checkpoint): from the release on, a line at every replan gives the
+step of the new chunk at which its lift (the scissor spread) begins, in the chunk the
+policy plans with its committed RTC prefix and in K chunks a second copy of the policy
+samples from the same observation without a prefix ('-': no lift in that chunk).
 """
 
 from __future__ import annotations
@@ -66,7 +71,15 @@ def segments(flags: np.ndarray, gap: int) -> list[tuple[int, int]]:
     return [(a, b) for a, b in runs]
 
 
-def trace(policy: str, seed: int, inference: dict | None, image_size: int, every: int) -> dict:
+def lift_step(chunk: np.ndarray) -> int | None:
+    """The first step of ``chunk`` (H, 62) whose index MCP_AA command spreads (the lift)."""
+    steps = np.flatnonzero(chunk[:, AA_INDEX] < SPREAD_RAD)
+    return int(steps[0]) if len(steps) else None
+
+
+def trace(
+    policy: str, seed: int, inference: dict | None, image_size: int, every: int, plans: int = 0
+) -> dict:
     env = make_env("unscrew_cap", C.CAMERAS, image_size, None)
     base = env.unwrapped
     task = base.task
@@ -83,9 +96,21 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
     obs, info = env.reset(seed=seed)
     pol = load_policy(policy, env=env, **policy_kwargs(policy, seed, "cpu", over))
     pol.reset()
+    side = None
+    if plans:  # a second copy, seeded apart, samples prefix-free chunks beside the run
+        side = load_policy(policy, env=env, **policy_kwargs(policy, seed + 1, "cpu", over))
+        side.reset()
     rows, brace, release, failure, success = [], [], None, None, False
+    plan_rows = []
     for t in range(base.task.spec.max_episode_steps):
+        before = getattr(pol, "last_plan", None)
         action = pol.act(obs)
+        if side is not None and release is not None and pol.last_plan is not before:
+            free = [lift_step(side.predict_chunk(obs)) for _ in range(plans)]
+            plan_rows.append((t, lift_step(pol.last_plan), free))
+            show = lambda s: "-" if s is None else str(s)  # noqa: E731
+            print(f"{t:4d} replan: lift at chunk step {show(plan_rows[-1][1]):>2} with the prefix,"
+                  f" {','.join(show(s) for s in free)} without")  # fmt: skip
         obs, _, terminated, truncated, info = env.step(action)
         d = base.data
         cap = d.xpos[task.cap]
@@ -146,7 +171,7 @@ def trace(policy: str, seed: int, inference: dict | None, image_size: int, every
     return {
         "release": release, "success": success, "failure": failure, "steps": len(rows),
         "progress": float(info.get("progress", 0.0)), "presses": presses, "lifts": lifts,
-        "brace": brace_summary,
+        "brace": brace_summary, "plans": plan_rows,
     }  # fmt: skip
 
 
@@ -157,10 +182,14 @@ def main() -> None:
     ap.add_argument("--inference", nargs="*", metavar="NAME=VALUE", help="checkpoint overrides")
     ap.add_argument("--image-size", type=int, default=128, help="camera side, as evaluate")
     ap.add_argument("--every", type=int, default=5, help="print every N steps (0: summary only)")
+    ap.add_argument("--plans", type=int, default=0, metavar="K",
+                    help="HACo: at each replan after the release, where the lift begins in the "
+                    "planned chunk and in K prefix-free samples")  # fmt: skip
     args = ap.parse_args()
     out = trace(
-        args.policy, args.seed, inference_overrides(args.inference), args.image_size, args.every
-    )
+        args.policy, args.seed, inference_overrides(args.inference), args.image_size, args.every,
+        args.plans,
+    )  # fmt: skip
     outcome = "success" if out["success"] else out["failure"]
     print(f"\n{args.policy} seed {args.seed}: {outcome} after {out['steps']} steps, progress"
           f" {out['progress']:.2f}; thread out at step {out['release']}")  # fmt: skip

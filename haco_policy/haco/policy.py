@@ -98,6 +98,7 @@ class HacoPolicy(PolicyBase):
         instruction: str | None = None,
     ) -> None:
         self.last_intent: np.ndarray | None = None  # Δq_ci (H, 44) rad of the last chunk
+        self.last_plan: np.ndarray | None = None  # the last chunk act() planned, (H, 62)
         super().__init__(model, stats, device=device, instruction=instruction)
 
     def reset(self) -> None:
@@ -106,6 +107,7 @@ class HacoPolicy(PolicyBase):
         self._queue: deque[np.ndarray] = deque()
         self._prefix: tuple[torch.Tensor, np.ndarray] | None = None  # (Y normalised, raw actions)
         self.last_intent = None
+        self.last_plan = None
         # memory_steps: the normalised EE positions of every step since reset (as far back
         # as the memory reaches)
         cfg = self.config
@@ -132,6 +134,7 @@ class HacoPolicy(PolicyBase):
                     parts.append(self._contact_now)
                 memory = np.concatenate(parts)
             y, actions = self._chunk(obs, self._prefix, memory)
+            self.last_plan = actions
             self._queue.extend(actions[: cfg.execute_steps].copy())
             n = cfg.rtc_prefix
             if n:
