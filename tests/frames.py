@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from haco_bench.data import recorded_observation
+
 
 def frame_obs(dataset, i: int) -> dict[str, np.ndarray]:
     """Frame ``i`` of ``dataset`` as the env's observation dict (``observation.images.ego``
     -> ``images/ego``; the next state is not an observation)."""
-    frame = dataset.frame(i)
-    return {
-        k.removeprefix("observation.").replace(".", "/"): v
-        for k, v in frame.items()
-        if k.startswith("observation.") and k != "observation.state_next"
-    }
+    return recorded_observation(dataset.frame(i))

@@ -20,6 +20,7 @@ from haco_bench.data import (
     build_features,
     codec,
     load_dataset,
+    recorded_observation,
     step_frame,
 )
 from haco_bench.data import writer as writer_mod
@@ -159,6 +160,17 @@ def test_round_trip_is_bitwise(root, recording):
     assert ds.info["provenance"] == {"git_sha": "abc", "dirty": False}
     with pytest.raises(IndexError):
         ds.frame(len(ds))
+
+
+def test_recorded_observation_is_the_env_observation_a_frame_was_made_from():
+    env = HACoEnv(task="unscrew_cap", cameras=("ego",), image_size=32)
+    obs, _ = env.reset(seed=0)
+    action = hold_action(env).astype(np.float32)
+    nxt, *_ = env.step(action)
+    env.close()
+    frame = step_frame(obs, action=action, action_nominal=action, state_next=nxt["state"])
+    got = recorded_observation(frame)
+    assert set(got) == set(obs) and all(np.array_equal(got[k], obs[k]) for k in obs)
 
 
 def test_writer_rejects_bad_frames(tmp_path, recording):

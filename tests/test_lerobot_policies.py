@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from haco_bench.collect import collect
-from haco_bench.data import load_dataset
+from haco_bench.data import load_dataset, recorded_observation
 from haco_bench.eval import evaluate
 from haco_bench.policies import PolicyLoadError, load_policy, policy_checksum
 from haco_bench.registration import make_env, resolve_task
@@ -143,8 +143,7 @@ def test_the_served_action_is_lerobots_own_on_a_dataset_frame(served, dataset):
     kind, checkpoint, url = served
     index, seed = 7, 123
     frame = load_dataset(dataset).frame(index)
-    obs = {k[len("observation.") :].replace(".", "/"): np.asarray(v) for k, v in frame.items()
-           if k.startswith("observation.") and k != "observation.state_next"}  # fmt: skip
+    obs = recorded_observation(frame)
     env = make_env(resolve_task(TASK), image_size=IMAGE)
     try:
         policy = load_policy(url, env=env, seed=seed)

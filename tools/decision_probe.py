@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from trace_unscrew_cap import lift_step  # tools/, beside this file
 
-from haco_bench.data import codec, load_dataset
+from haco_bench.data import codec, load_dataset, recorded_observation
 from haco_bench.policies import load_policy
 from haco_bench.spaces import ACTION_SLICES
 from haco_policy.haco.windows import HAND_EPS
@@ -87,13 +87,10 @@ def policy_lift_rates(
     for k in range(min(episodes, ds.num_episodes)):
         ep = ds.episode(k)
         ends, lift = sweep_ends(ep["action.nominal"])
+        observed = recorded_observation(ep)
         for t in ends:
             for d in (d for d in offsets if t - d >= 0):
-                obs = {
-                    key.removeprefix("observation.").replace(".", "/"): v[t - d]
-                    for key, v in ep.items()
-                    if key.startswith("observation.") and key != "observation.state_next"
-                }  # the env's observation keys
+                obs = {key: v[t - d] for key, v in observed.items()}
                 for _ in range(draws):
                     hits[(d, t >= lift - 1)].append(lift_step(pol.predict_chunk(obs)) is not None)
     return {

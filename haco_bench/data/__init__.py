@@ -10,6 +10,7 @@ from haco_bench.data.features import (
     DEFAULT_FEATURES,
     build_features,
     feature_key,
+    recorded_observation,
     step_frame,
 )
 from haco_bench.data.layout import content_hash
@@ -32,6 +33,7 @@ __all__ = [
     "content_hash",
     "feature_key",
     "load_dataset",
+    "recorded_observation",
     "repair_dataset",
     "step_frame",
 ]

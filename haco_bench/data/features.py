@@ -54,6 +54,17 @@ def feature_key(obs_key: str) -> str:
     return "observation." + obs_key.replace("/", ".")
 
 
+def recorded_observation(features: Mapping[str, Any]) -> dict[str, Any]:
+    """The env observation in a recorded frame (or an episode's stacked arrays), under the
+    env's keys: the inverse of `feature_key` (``observation.images.ego`` -> ``images/ego``);
+    ``observation.state_next`` is not an observation."""
+    return {
+        key.removeprefix("observation.").replace(".", "/"): value
+        for key, value in features.items()
+        if key.startswith("observation.") and key != STATE_NEXT_KEY
+    }
+
+
 def _names(obs_key: str, shape: tuple[int, ...]) -> list[str]:
     if obs_key == "state" and shape == (STATE_DIM,):
         return state_names()
