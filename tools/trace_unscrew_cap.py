@@ -97,6 +97,8 @@ def trace(
     pol = load_policy(policy, env=env, **policy_kwargs(policy, seed, "cpu", over))
     pol.reset()
     side = None
+    if plans and not hasattr(pol, "last_plan"):
+        raise SystemExit(f"--plans needs a HACo checkpoint, not {policy!r}")
     if plans:  # a second copy, seeded apart, samples prefix-free chunks beside the run
         side = load_policy(policy, env=env, **policy_kwargs(policy, seed + 1, "cpu", over))
         side.reset()
