@@ -164,6 +164,35 @@ def test_masks_remove_dropped_channels():
     assert torch.equal(velocity(model, dead), velocity(bare, dead))
 
 
+def test_haptic_dropout_masks_whole_training_samples():
+    """haptic_dropout p: about p of a training batch's samples lose every haptic channel
+    (both masks zeroed, as a missing sensor's are), the others keep theirs; at 0 the batch
+    and the loss are what they were (no extra draw)."""
+    seen = []
+
+    def run(cfg: HacoConfig, batch: dict) -> float:
+        torch.manual_seed(0)
+        model = HacoModel(cfg)
+        inner = model.condition
+        model.condition = lambda b: seen.append(b) or inner(b)
+        loss, _ = model(batch, generator=torch.Generator().manual_seed(3))
+        return float(loss)
+
+    batch = fake_batch(tiny(), b=400)
+    plain = run(tiny(), batch)
+    assert seen[-1] is batch
+    assert run(tiny(haptic_dropout=0.0), batch) == plain
+    run(tiny(haptic_dropout=0.5), batch)
+    tac, tau = seen[-1]["mask_tactile"], seen[-1]["mask_torque"]
+    dropped = tac.sum(1) == 0
+    assert torch.equal(tau.sum(1) == 0, dropped)  # both modalities go together
+    assert torch.equal(tac[~dropped], batch["mask_tactile"][~dropped])
+    assert 0.4 < float(dropped.float().mean()) < 0.6
+    assert torch.equal(batch["mask_tactile"], torch.ones(400, 10))  # the caller's batch kept
+    with pytest.raises(ValueError, match="haptic_dropout must be a number in"):
+        tiny(haptic_dropout=1.5)
+
+
 # ------------------------------------------------------------------------------------ RTC
 def test_sampling_reproduces_the_prefix_exactly():
     torch.manual_seed(0)

@@ -58,6 +58,10 @@ class HacoConfig:
     noise_scale: float = 1.0
     cis_weight: float = 0.5  # λ_CIS
     rtc_max_prefix: int = 12  # training prefix d ~ U{0..12}
+    # training only: the share of training samples whose haptic encoder inputs are all
+    # masked, as a missing sensor's are, so the network learns to act without them too
+    # (a contact memory, when on, still reads the wrench)
+    haptic_dropout: float = 0.0
     rtc_prefix: int = 10  # inference prefix committed from the previous chunk
     execute_steps: int = 10  # steps of each chunk executed before replanning (see policy.py)
     # action representation: False learns the EE position targets in the world frame; True
@@ -121,6 +125,10 @@ class HacoConfig:
         if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 <= scale <= 10:
             raise ValueError(f"noise_scale must be a number in [0, 10], got {scale!r}")
         object.__setattr__(self, "noise_scale", float(scale))
+        share = self.haptic_dropout
+        if isinstance(share, bool) or not isinstance(share, int | float) or not 0 <= share <= 1:
+            raise ValueError(f"haptic_dropout must be a number in [0, 1], got {share!r}")
+        object.__setattr__(self, "haptic_dropout", float(share))
         if self.d_model % self.n_heads or self.d_haptic % self.n_heads:
             raise ValueError(
                 f"d_model ({self.d_model}) and d_haptic ({self.d_haptic}) must be multiples of n_heads ({self.n_heads})"

@@ -125,6 +125,10 @@ class HacoModel(nn.Module):
         noise = flow.sample_noise(data.shape, generator, dev)
         mask = rtc.prefix_mask(rtc.sample_prefix_len(b, cfg.rtc_max_prefix, generator, dev), h)
         y_t = rtc.condition_on_prefix(flow.interpolate(noise, data, t), data, mask)
+        if cfg.haptic_dropout and self.haptic is not None:  # drawn last: keeps the stream
+            keep = torch.rand(b, generator=generator, device=dev) >= cfg.haptic_dropout
+            batch = {**batch, "mask_tactile": batch["mask_tactile"] * keep[:, None],
+                     "mask_torque": batch["mask_torque"] * keep[:, None]}  # fmt: skip
         v = self.velocity(y_t, t, self.condition(batch), mask)
         err = (v - flow.target_velocity(noise, data)) ** 2
         w = rtc.loss_weights(mask, valid)
