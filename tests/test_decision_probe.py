@@ -1,16 +1,10 @@
 """tools/decision_probe.py: where an UnscrewCap demonstration's sweeps end and its lift begins."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
-_TOOLS = Path(__file__).resolve().parents[1] / "tools"
-sys.path.insert(0, str(_TOOLS))  # the probe imports trace_unscrew_cap from beside it
-_spec = importlib.util.spec_from_file_location("decision_probe", _TOOLS / "decision_probe.py")
-probe = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(probe)
+from tests.tools_module import load_tool
+
+probe = load_tool("decision_probe")
 
 
 def test_sweep_ends_are_the_rises_of_the_pressing_hand_before_the_lift():

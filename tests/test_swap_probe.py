@@ -1,16 +1,10 @@
 """tools/swap_probe.py: which frames it probes and which observations it asks about."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
-_TOOLS = Path(__file__).resolve().parents[1] / "tools"
-sys.path.insert(0, str(_TOOLS))  # the probe imports trace_unscrew_cap from beside it
-_spec = importlib.util.spec_from_file_location("swap_probe", _TOOLS / "swap_probe.py")
-probe = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(probe)
+from tests.tools_module import load_tool
+
+probe = load_tool("swap_probe")
 
 
 def test_loose_presses_are_pressing_steps_after_the_release():

@@ -1,14 +1,10 @@
 """tools/trace_unscrew_cap.py: press segmentation and an expert episode's summary."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-_PATH = Path(__file__).resolve().parents[1] / "tools" / "trace_unscrew_cap.py"
-_spec = importlib.util.spec_from_file_location("trace_unscrew_cap", _PATH)
-trace_tool = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(trace_tool)
+from tests.tools_module import load_tool
+
+trace_tool = load_tool("trace_unscrew_cap")
 
 
 def test_segments_bridge_short_gaps_only():

@@ -1,19 +1,15 @@
 """tools/unscrew_cap_seeds.py: a seed's drawn scene, radius bins, outcomes read back."""
 
-import importlib.util
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-_ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location(
-    "unscrew_cap_seeds", _ROOT / "tools" / "unscrew_cap_seeds.py"
-)
-seeds_tool = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(seeds_tool)
+from tests.tools_module import TOOLS, load_tool
+
+_ROOT = TOOLS.parent
+seeds_tool = load_tool("unscrew_cap_seeds")
 
 
 def test_seed_params_are_the_resets_draws_within_the_task_ranges():
