@@ -4,8 +4,7 @@ The expert and POLICY each run the validation episode ``haco-bench evaluate --se
 --episodes 1`` runs (its seeding order, cameras on at 128 px). At up to ``--frames`` of
 the policy's own loose-cap presses late in a sweep (the thread run out, the right index
 and middle pads pressing above 1 N, the hand's yaw past 1.5 rad of the sweep's 3; another
-range with ``--yaw LO HI``), a
-second copy of the policy samples ``--draws`` chunks without an RTC prefix from the
+range with ``--yaw LO HI``), a second copy of the policy samples ``--draws`` chunks without an RTC prefix from the
 policy's observation (``own``), from the expert's observation at its loose-cap press of
 the nearest yaw (``expert``), and from the policy's observation with one block taken from
 that expert frame: ``images``, ``state``, ``haptics`` (every tactile and torque key), and
@@ -29,7 +28,7 @@ import haco_bench  # noqa: E402, F401  (pins the CPU kernels before numpy loads)
 # isort: split
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from trace_unscrew_cap import R_INDEX, R_MIDDLE, lift_step  # noqa: E402  (tools/, beside this file)
+from trace_unscrew_cap import PRESS_N, R_INDEX, R_MIDDLE, lift_step  # noqa: E402  (tools/, beside this file)
 
 from haco_bench.expert.plans.unscrew_cap import hand_yaw  # noqa: E402
 from haco_bench.policies import policy_kwargs, seed_globals  # noqa: E402
@@ -37,7 +36,6 @@ from haco_bench.registration import make_env  # noqa: E402
 from haco_bench.sim import constants as C  # noqa: E402
 from haco_policy import load_policy  # noqa: E402
 
-PRESS_N = 1.0  # right index + middle pad force above this: the hand presses the cap
 LATE_RAD = (1.5, 4.0)  # yaw range of late in a sweep (a sweep turns the hand about 3 rad)
 IMAGE_SIZE = 128  # evaluate's default camera size
 
