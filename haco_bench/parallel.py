@@ -91,18 +91,19 @@ def in_order(
     the other workers are stopped, as they are when ``fn`` raises or the caller stops."""
     if not jobs:
         return
+    context = _WorkerContext(env)
     pool = ProcessPoolExecutor(
-        workers, mp_context=_WorkerContext(env), initializer=_init_worker,
-        initargs=(os.getpid(),),
-    )  # fmt: skip
+        workers, mp_context=context, initializer=_init_worker, initargs=(os.getpid(),)
+    )
     finished = False
     try:
         yield from ordered(lambda job: pool.submit(fn, *job), _result, jobs, 2 * workers)
         finished = True
     finally:
         if not finished:  # no wait for episodes nobody will read
-            for proc in list((pool._processes or {}).values()):  # no public API before 3.14
-                proc.terminate()
+            for proc in context.started:
+                if proc.is_alive():
+                    proc.terminate()
         pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -118,14 +119,18 @@ class _WorkerProcess(SpawnProcess):
 
 class _WorkerContext(SpawnContext):
     """The spawn context, its processes started as `_WorkerProcess`: the executor starts
-    workers when jobs arrive, not when it is made, so the environment goes with each start."""
+    workers when jobs arrive, not when it is made, so the environment goes with each start.
+    ``started`` lists every process it made, for `in_order` to stop (the executor's own
+    list is private)."""
 
     def __init__(self, env: dict[str, str] | None) -> None:
         self.env = env
+        self.started: list[_WorkerProcess] = []
 
     def Process(self, *args: Any, **kwargs: Any) -> _WorkerProcess:  # noqa: N802 (multiprocessing's name)
         proc = _WorkerProcess(*args, **kwargs)
         proc.env = self.env
+        self.started.append(proc)
         return proc
 
 

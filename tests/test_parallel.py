@@ -1,10 +1,11 @@
-"""haco_bench.parallel.in_order: job order, a job's error, a worker that dies mid-job, and the
-workers' environment."""
+"""haco_bench.parallel.in_order: job order, a job's error, a worker that dies mid-job, the
+workers' environment, and workers stopped when the caller stops reading."""
 
 from __future__ import annotations
 
 import os
 import signal
+import time
 
 import pytest
 
@@ -56,3 +57,19 @@ def test_workers_start_with_single_threaded_libraries_and_the_extra_environment(
     got = list(in_order(environ, [(k,) for k in range(5)], workers=2, env={"HACO_TEST_VAR": "x"}))
     assert got == [("1", "x")] * 5
     assert "HACO_TEST_VAR" not in os.environ and "OMP_NUM_THREADS" not in os.environ
+
+
+def hang_after_first(x: int) -> int:
+    if x > 0:
+        time.sleep(120)  # a long episode nobody will read
+    return os.getpid()
+
+
+def test_a_caller_that_stops_reading_stops_the_busy_workers():
+    t0 = time.monotonic()
+    results = in_order(hang_after_first, [(k,) for k in range(4)], workers=2)
+    pid = next(results)
+    results.close()  # as a caller that breaks out of its loop, or a Ctrl-C
+    assert time.monotonic() - t0 < 60  # not waiting out the 120-s jobs
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)
