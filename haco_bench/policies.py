@@ -20,7 +20,8 @@ A policy has `reset()` and `act(obs) -> action (62,)`; chunked policies also hav
 `policy_checksum(spec)` fingerprints what a spec runs (checkpoint files, the source
 files of a built-in or factory policy, or the checksum a policy server reports) for
 result provenance. `policy_kwargs` and `seed_globals` are what every rollout (evaluation
-and collection) does before it loads a policy. Checkpoint loaders are string entry
+and collection) does before it loads a policy; `start_episode` is that whole start, in
+evaluate's order. Checkpoint loaders are string entry
 points (``CHECKPOINT_LOADERS``): haco_bench never imports a policy package until a
 checkpoint names it.
 """
@@ -47,7 +48,7 @@ from haco_bench.serving.client import RemotePolicy, RemotePolicyError, is_remote
 __all__ = [
     "BUILTIN_POLICIES", "CHECKPOINT_LOADERS", "CompliantExpert", "NominalExpert", "Policy",
     "PolicyLoadError", "RandomPolicy", "checkpoint_config", "load_policy", "policy_checksum",
-    "policy_kwargs", "seed_globals",
+    "policy_kwargs", "seed_globals", "start_episode",
 ]  # fmt: skip
 
 
@@ -288,3 +289,21 @@ def seed_globals(seed: int, policy: str) -> None:
 
         torch.manual_seed(seed)
         torch.set_num_threads(1)
+
+
+def start_episode(
+    env: Any,
+    seed: int,
+    policy: str,
+    device: str = "cpu",
+    inference: tuple[tuple[str, float], ...] = (),
+) -> tuple[dict, dict, Policy]:
+    """Start episode ``seed`` as ``haco-bench evaluate`` does: seed the global generators,
+    reset ``env``, then load ``policy`` for it and reset it; returns ``(obs, info,
+    policy)``. The order is part of what makes a rollout the evaluated one: a tool or a
+    collection that starts its episodes here replays evaluate's trajectories bitwise."""
+    seed_globals(int(seed), policy)
+    obs, info = env.reset(seed=int(seed))
+    agent = load_policy(policy, env=env, **policy_kwargs(policy, int(seed), device, inference))
+    agent.reset()
+    return obs, info, agent

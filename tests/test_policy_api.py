@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import haco_bench  # noqa: F401  (registers HACo/*)
+from haco_bench.policies import start_episode
 from haco_policy import Policy, PolicyLoadError, load_policy
 
 
@@ -86,3 +87,19 @@ def test_every_trainable_policy_type_has_its_checkpoint_loader():
         module, _, func = CHECKPOINT_LOADERS[name].partition(":")
         assert callable(getattr(importlib.import_module(module), func))
         assert isinstance(ptype.model_cls()(config), torch.nn.Module)
+
+
+def test_start_episode_seeds_resets_and_loads_as_evaluate_does(env):
+    def first_actions(seed: int) -> tuple[np.ndarray, np.ndarray]:
+        obs, info, policy = start_episode(env, seed, "random")
+        acts = [policy.act(obs)]
+        for _ in range(3):
+            obs, *_ = env.step(acts[-1])
+            acts.append(policy.act(obs))
+        return obs["state"], np.stack(acts)
+
+    state_a, acts_a = first_actions(7)
+    state_b, acts_b = first_actions(7)  # the same env, started again: the same episode
+    _, acts_c = first_actions(8)
+    assert np.array_equal(state_a, state_b) and np.array_equal(acts_a, acts_b)
+    assert not np.array_equal(acts_a, acts_c)

@@ -31,7 +31,7 @@ import torch  # noqa: E402
 from trace_unscrew_cap import PRESS_N, R_INDEX, R_MIDDLE, lift_step  # noqa: E402  (tools/, beside this file)
 
 from haco_bench.expert.plans.unscrew_cap import hand_yaw  # noqa: E402
-from haco_bench.policies import policy_kwargs, seed_globals  # noqa: E402
+from haco_bench.policies import start_episode  # noqa: E402
 from haco_bench.registration import make_env  # noqa: E402
 from haco_bench.sim import constants as C  # noqa: E402
 from haco_policy import load_policy  # noqa: E402
@@ -45,10 +45,7 @@ def rollout(policy: str, seed: int) -> tuple[list[dict], bool]:
     and its index + middle pad force; and whether the episode succeeded."""
     env = make_env("unscrew_cap", C.CAMERAS, IMAGE_SIZE, None)
     base = env.unwrapped
-    seed_globals(seed, policy)
-    obs, info = env.reset(seed=seed)
-    pol = load_policy(policy, env=env, **policy_kwargs(policy, seed, "cpu", ()))
-    pol.reset()
+    obs, info, pol = start_episode(env, seed, policy)
     steps: list[dict] = []
     try:
         for _ in range(base.task.spec.max_episode_steps):

@@ -44,7 +44,7 @@ import numpy as np  # noqa: E402
 
 from haco_bench.eval.runner import inference_overrides  # noqa: E402
 from haco_bench.expert.plans.unscrew_cap import hand_yaw  # noqa: E402
-from haco_bench.policies import policy_kwargs, seed_globals  # noqa: E402
+from haco_bench.policies import policy_kwargs, start_episode  # noqa: E402
 from haco_bench.registration import TIMEOUT, make_env  # noqa: E402
 from haco_bench.sim import constants as C  # noqa: E402
 from haco_bench.tasks.unscrew_cap import yaw_rad  # noqa: E402
@@ -92,10 +92,7 @@ def trace(
         for k in (L_INDEX, L_MIDDLE)
     ]
     over = tuple(sorted((inference or {}).items()))
-    seed_globals(seed, policy)
-    obs, info = env.reset(seed=seed)
-    pol = load_policy(policy, env=env, **policy_kwargs(policy, seed, "cpu", over))
-    pol.reset()
+    obs, info, pol = start_episode(env, seed, policy, "cpu", over)
     side = None
     if plans and not hasattr(pol, "last_plan"):
         raise SystemExit(f"--plans needs a HACo checkpoint, not {policy!r}")

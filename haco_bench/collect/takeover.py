@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from haco_bench.collect.episode import record_steps
-from haco_bench.policies import CompliantExpert, load_policy, policy_kwargs, seed_globals
+from haco_bench.policies import CompliantExpert, start_episode
 from haco_bench.registration import TIMEOUT, make_env
 from haco_bench.spaces import CAMERAS, PAD_SLICES, SIDES
 from haco_bench.tasks import task_class
@@ -150,10 +150,7 @@ def record_takeover(
     info: dict[str, Any] = {}
     watch = _PressWatch(rule)
     try:
-        seed_globals(int(seed), policy)  # as `haco-bench evaluate` seeds an episode
-        obs, info = env.reset(seed=int(seed))
-        driver = load_policy(policy, env=env, **policy_kwargs(policy, int(seed), "cpu"))
-        driver.reset()
+        obs, info, driver = start_episode(env, seed, policy)
         done = False
         for t in range(limit):
             obs, _, terminated, truncated, info = env.step(np.asarray(driver.act(obs), np.float32))

@@ -76,6 +76,7 @@ def run_episode(job: EpisodeJob) -> dict[str, Any]:
     success, failure, error, info = False, None, None, {}
     policy = None
     try:
+        # policies.start_episode's order, with the load apart: its fault is the policy's failure
         seed_globals(job.seed, job.policy)
         obs, info = env.reset(seed=int(job.seed))
         try:
