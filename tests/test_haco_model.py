@@ -176,7 +176,7 @@ def test_haptic_dropout_masks_whole_training_samples():
         inner = model.condition
         model.condition = lambda b: seen.append(b) or inner(b)
         loss, _ = model(batch, generator=torch.Generator().manual_seed(3))
-        return float(loss)
+        return loss.item()
 
     batch = fake_batch(tiny(), b=400)
     plain = run(tiny(), batch)
