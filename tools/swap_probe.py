@@ -45,9 +45,9 @@ def rollout(policy: str, seed: int) -> tuple[list[dict], bool]:
     and its index + middle pad force; and whether the episode succeeded."""
     env = make_env("unscrew_cap", C.CAMERAS, IMAGE_SIZE, None)
     base = env.unwrapped
-    obs, info, pol = start_episode(env, seed, policy)
     steps: list[dict] = []
     try:
+        obs, info, pol = start_episode(env, seed, policy)
         for _ in range(base.task.spec.max_episode_steps):
             action = pol.act(obs)
             frame = {"obs": {k: np.array(v) for k, v in obs.items()}}
